@@ -1,0 +1,483 @@
+//! The actuator plant: state equations of both coils and the armature, seat contact, and
+//! time stepping with exact event location.
+//!
+//! Position z is along the valve stem, z = +z0 is the upper seat (upper coil, valve closed) and
+//! z = -z0 the lower seat (lower coil, valve open). Air gaps: x_u = z0 - z, x_l = z0 + z.
+
+use crate::integrate::{dopri5_step, locate_root, rk4_step, Method, Vector};
+use crate::params::ActuatorParams;
+
+/// Friction is regularised as F_f tanh(v / v_s) so the right-hand side stays Lipschitz; this
+/// velocity is far below anything a sensor resolves.
+pub const FRICTION_SMOOTHING_MPS: f64 = 1e-3;
+/// A rebound slower than this ends in resting contact instead of another flight.
+pub const REST_VELOCITY_MPS: f64 = 0.01;
+/// Event times are located to this precision [s].
+pub const EVENT_TIME_TOLERANCE_S: f64 = 1e-12;
+
+/// One of the two seats (pole faces) that end the travel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Seat {
+    /// z = +z0: upper coil, valve closed.
+    Upper,
+    /// z = -z0: lower coil, valve open.
+    Lower,
+}
+
+impl Seat {
+    /// +1 for the upper seat, -1 for the lower: the direction of z towards this seat.
+    #[inline]
+    pub fn direction(self) -> f64 {
+        match self {
+            Seat::Upper => 1.0,
+            Seat::Lower => -1.0,
+        }
+    }
+
+    /// The other seat.
+    pub fn opposite(self) -> Seat {
+        match self {
+            Seat::Upper => Seat::Lower,
+            Seat::Lower => Seat::Upper,
+        }
+    }
+}
+
+/// Whether the armature flies or rests on a seat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Contact {
+    Free,
+    Seated(Seat),
+}
+
+/// The complete plant state. `Copy`, so a controller or a test can keep snapshots freely.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorState {
+    /// Simulated time [s].
+    pub time_s: f64,
+    /// Armature position z [m].
+    pub position_m: f64,
+    /// Armature velocity dz/dt [m/s].
+    pub velocity_mps: f64,
+    /// Upper coil current [A].
+    pub current_upper_a: f64,
+    /// Lower coil current [A].
+    pub current_lower_a: f64,
+    /// Electrical energy delivered into both coils since t = 0, the integral of V i [J].
+    pub energy_j: f64,
+    pub contact: Contact,
+}
+
+impl ActuatorState {
+    /// At rest on `seat` with no current (the state after start-up, before holding).
+    pub fn seated(params: &ActuatorParams, seat: Seat) -> Self {
+        Self {
+            time_s: 0.0,
+            position_m: seat.direction() * params.mechanical.half_travel_m,
+            velocity_mps: 0.0,
+            current_upper_a: 0.0,
+            current_lower_a: 0.0,
+            energy_j: 0.0,
+            contact: Contact::Seated(seat),
+        }
+    }
+
+    /// Resting on `seat`, held by `current` in that seat's coil (steady state).
+    pub fn held(params: &ActuatorParams, seat: Seat, current: f64) -> Self {
+        let mut s = Self::seated(params, seat);
+        match seat {
+            Seat::Upper => s.current_upper_a = current,
+            Seat::Lower => s.current_lower_a = current,
+        }
+        s
+    }
+
+    /// Free at `position` with `velocity`, coils off.
+    pub fn free(position: f64, velocity: f64) -> Self {
+        Self {
+            time_s: 0.0,
+            position_m: position,
+            velocity_mps: velocity,
+            current_upper_a: 0.0,
+            current_lower_a: 0.0,
+            energy_j: 0.0,
+            contact: Contact::Free,
+        }
+    }
+
+    fn vector(&self) -> Vector {
+        [
+            self.position_m,
+            self.velocity_mps,
+            self.current_upper_a,
+            self.current_lower_a,
+            self.energy_j,
+        ]
+    }
+
+    fn set_vector(&mut self, y: &Vector) {
+        self.position_m = y[0];
+        self.velocity_mps = y[1];
+        self.current_upper_a = y[2];
+        self.current_lower_a = y[3];
+        self.energy_j = y[4];
+    }
+
+    /// Current in the coil of `seat` [A].
+    pub fn current(&self, seat: Seat) -> f64 {
+        match seat {
+            Seat::Upper => self.current_upper_a,
+            Seat::Lower => self.current_lower_a,
+        }
+    }
+}
+
+/// What acts on the plant during a step, held constant over it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantInput {
+    /// Voltage across the upper coil [V].
+    pub voltage_upper_v: f64,
+    /// Voltage across the lower coil [V].
+    pub voltage_lower_v: f64,
+    /// External (gas) force along +z, i.e. towards the closed seat [N]. Cylinder pressure at
+    /// exhaust valve opening is positive: it opposes the opening.
+    pub gas_force_n: f64,
+}
+
+impl PlantInput {
+    /// The voltage on the coil of `seat`.
+    pub fn voltage(&self, seat: Seat) -> f64 {
+        match seat {
+            Seat::Upper => self.voltage_upper_v,
+            Seat::Lower => self.voltage_lower_v,
+        }
+    }
+
+    /// Sets the voltage on the coil of `seat`.
+    pub fn with_voltage(mut self, seat: Seat, volts: f64) -> Self {
+        match seat {
+            Seat::Upper => self.voltage_upper_v = volts,
+            Seat::Lower => self.voltage_lower_v = volts,
+        }
+        self
+    }
+}
+
+/// A seat event found inside a step, at its exact instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SeatEvent {
+    /// The armature reached `seat`; `impact_velocity_mps` is the speed towards it (>= 0).
+    /// `rebound` says whether it bounced off (restitution) rather than coming to rest.
+    Touch {
+        time_s: f64,
+        seat: Seat,
+        impact_velocity_mps: f64,
+        rebound: bool,
+    },
+    /// The magnetic force no longer held the armature on `seat`: motion starts.
+    /// `holding_current_a` is the current in that seat's coil at this instant.
+    Depart {
+        time_s: f64,
+        seat: Seat,
+        holding_current_a: f64,
+    },
+}
+
+/// The seat events of one [`Actuator::advance`], in time order. Fixed capacity, no allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeatEvents {
+    items: [Option<SeatEvent>; SeatEvents::CAPACITY],
+    len: usize,
+    /// Events beyond the capacity (only possible when one advance spans many bounces).
+    pub overflow: u32,
+}
+
+impl Default for SeatEvents {
+    fn default() -> Self {
+        Self {
+            items: [None; Self::CAPACITY],
+            len: 0,
+            overflow: 0,
+        }
+    }
+}
+
+impl SeatEvents {
+    pub const CAPACITY: usize = 16;
+
+    fn push(&mut self, e: SeatEvent) {
+        if self.len < Self::CAPACITY {
+            self.items[self.len] = Some(e);
+            self.len += 1;
+        } else {
+            self.overflow += 1;
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Appends the events of `other` (a later interval).
+    pub fn extend(&mut self, other: &SeatEvents) {
+        for e in other.iter() {
+            self.push(*e);
+        }
+        self.overflow += other.overflow;
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &SeatEvent> {
+        self.items[..self.len].iter().flatten()
+    }
+}
+
+/// Time derivative of the plant state (the paper's eq. 11 with its signs made consistent).
+/// In resting contact the armature does not move: only the circuits evolve.
+#[inline]
+pub fn derivatives(p: &ActuatorParams, contact: Contact, y: &Vector, u: &PlantInput) -> Vector {
+    let (z, v, iu, il) = (y[0], y[1], y[2], y[3]);
+    let mech = &p.mechanical;
+    let mag = &p.magnet;
+    let z0 = mech.half_travel_m;
+    let (xu, xl) = (z0 - z, z0 + z);
+    let v_eff = if contact == Contact::Free { v } else { 0.0 };
+    let (fu, chi1u) = mag.force_and_chi1(xu, iu);
+    let (fl, chi1l) = mag.force_and_chi1(xl, il);
+    // dlambda/dt = -chi1 dx/dt + chi2 di/dt, with dx_u/dt = -v and dx_l/dt = +v.
+    let diu = (u.voltage_upper_v - mag.resistance_ohm * iu - chi1u * v_eff) / mag.chi2(xu, iu);
+    let dil = (u.voltage_lower_v - mag.resistance_ohm * il + chi1l * v_eff) / mag.chi2(xl, il);
+    let power = u.voltage_upper_v * iu + u.voltage_lower_v * il;
+    let dv = match contact {
+        Contact::Free => {
+            (fu - fl - 2.0 * mech.spring_n_per_m * z - mech.damping_n_s_per_m * v
+                - mech.friction_n * (v / FRICTION_SMOOTHING_MPS).tanh()
+                + u.gas_force_n)
+                / mech.mass_kg
+        }
+        Contact::Seated(_) => 0.0,
+    };
+    [v_eff, dv, diu, dil, power]
+}
+
+/// Net force pressing the armature onto `seat`, friction not counted [N]. Below -F_f it leaves.
+#[inline]
+pub fn seat_force(p: &ActuatorParams, seat: Seat, y: &Vector, u: &PlantInput) -> f64 {
+    let z0 = p.mechanical.half_travel_m;
+    let z = seat.direction() * z0;
+    let fu = p.magnet.force(z0 - z, y[2]);
+    let fl = p.magnet.force(z0 + z, y[3]);
+    seat.direction() * (fu - fl - 2.0 * p.mechanical.spring_n_per_m * z + u.gas_force_n)
+}
+
+/// The simulated actuator: parameters, state and integration method.
+#[derive(Debug, Clone)]
+pub struct Actuator {
+    pub params: ActuatorParams,
+    pub state: ActuatorState,
+    pub method: Method,
+    /// Step size the adaptive method proposes next.
+    adaptive_step_s: f64,
+    /// Steps rejected by the adaptive method's error control (diagnostic).
+    pub rejected_steps: u64,
+    /// Steps taken (accepted), for cost measurements.
+    pub accepted_steps: u64,
+}
+
+impl Actuator {
+    pub fn new(params: ActuatorParams, state: ActuatorState, method: Method) -> Self {
+        let adaptive_step_s = match method {
+            Method::Rk4 { step_s } => step_s,
+            Method::DormandPrince { max_step_s, .. } => max_step_s.min(1e-6),
+        };
+        Self {
+            params,
+            state,
+            method,
+            adaptive_step_s,
+            rejected_steps: 0,
+            accepted_steps: 0,
+        }
+    }
+
+    /// Advances the plant by `dt` seconds with `input` held constant, locating every seat
+    /// touch and departure at its exact instant inside the steps.
+    pub fn advance(&mut self, dt: f64, input: &PlantInput) -> SeatEvents {
+        let mut events = SeatEvents::default();
+        let t_end = self.state.time_s + dt;
+        // Steps shorter than this at the end of an interval are merged: avoids 1e-20 s steps.
+        let min_step = 1e-13_f64.max(t_end.abs() * 1e-15);
+        while t_end - self.state.time_s > min_step {
+            let remaining = t_end - self.state.time_s;
+            let (h, y1) = match self.method {
+                Method::Rk4 { step_s } => {
+                    let h = step_s.min(remaining);
+                    (h, self.step(h, input))
+                }
+                Method::DormandPrince {
+                    tolerance,
+                    max_step_s,
+                } => self.adaptive_step(remaining, tolerance, max_step_s, input),
+            };
+            self.accepted_steps += 1;
+            self.finish_step(h, y1, input, &mut events);
+        }
+        self.state.time_s = t_end;
+        events
+    }
+
+    /// One step of the configured method from the current state, without committing it.
+    fn step(&self, h: f64, u: &PlantInput) -> Vector {
+        let p = &self.params;
+        let c = self.state.contact;
+        let f = |y: &Vector| derivatives(p, c, y, u);
+        let y0 = self.state.vector();
+        match self.method {
+            Method::Rk4 { .. } => rk4_step(&f, &y0, h),
+            Method::DormandPrince { .. } => dopri5_step(&f, &y0, h).0,
+        }
+    }
+
+    fn adaptive_step(
+        &mut self,
+        remaining: f64,
+        tolerance: f64,
+        max_step: f64,
+        u: &PlantInput,
+    ) -> (f64, Vector) {
+        let p = &self.params;
+        let c = self.state.contact;
+        let f = |y: &Vector| derivatives(p, c, y, u);
+        let y0 = self.state.vector();
+        let scale = [p.mechanical.half_travel_m, 1.0, 1.0, 1.0];
+        let mut h = self.adaptive_step_s.min(max_step).min(remaining);
+        loop {
+            let (y5, err) = dopri5_step(&f, &y0, h);
+            let mut norm: f64 = 0.0;
+            for j in 0..4 {
+                let sc = tolerance * (scale[j] + y0[j].abs().max(y5[j].abs()));
+                norm = norm.max(err[j].abs() / sc);
+            }
+            let factor = if norm == 0.0 {
+                5.0
+            } else {
+                (0.9 * norm.powf(-0.2)).clamp(0.2, 5.0)
+            };
+            if norm <= 1.0 || h <= 1e-12 {
+                // Only grow the proposal when this step was not cut short by the interval end.
+                if h < remaining || factor < 1.0 {
+                    self.adaptive_step_s = (h * factor).min(max_step);
+                }
+                return (h, y5);
+            }
+            self.rejected_steps += 1;
+            h *= factor;
+        }
+    }
+
+    /// Commits a step of length `h` ending in `y1`, or the part of it up to a seat event.
+    fn finish_step(&mut self, h: f64, y1: Vector, u: &PlantInput, events: &mut SeatEvents) {
+        let p = self.params;
+        let z0 = p.mechanical.half_travel_m;
+        let t0 = self.state.time_s;
+        match self.state.contact {
+            Contact::Free => {
+                let crossed = if y1[0] >= z0 {
+                    Some(Seat::Upper)
+                } else if y1[0] <= -z0 {
+                    Some(Seat::Lower)
+                } else {
+                    None
+                };
+                let Some(seat) = crossed else {
+                    self.commit(t0 + h, &y1);
+                    return;
+                };
+                let d = seat.direction();
+                let g0 = d * self.state.position_m - z0;
+                let (theta, y) = if g0 >= 0.0 {
+                    (0.0, self.state.vector())
+                } else {
+                    locate_root(
+                        |th| {
+                            let y = self.step(th, u);
+                            (d * y[0] - z0, y)
+                        },
+                        h,
+                        g0,
+                        (d * y1[0] - z0, y1),
+                        EVENT_TIME_TOLERANCE_S,
+                    )
+                };
+                let mut y = y;
+                let impact = (d * y[1]).max(0.0);
+                y[0] = d * z0;
+                let rebound_speed = p.mechanical.restitution * impact;
+                let rebound = rebound_speed >= REST_VELOCITY_MPS;
+                self.commit(t0 + theta, &y);
+                events.push(SeatEvent::Touch {
+                    time_s: t0 + theta,
+                    seat,
+                    impact_velocity_mps: impact,
+                    rebound,
+                });
+                if rebound {
+                    self.state.velocity_mps = -d * rebound_speed;
+                } else {
+                    self.state.velocity_mps = 0.0;
+                    self.state.contact = Contact::Seated(seat);
+                }
+            }
+            Contact::Seated(seat) => {
+                let ff = p.mechanical.friction_n;
+                let hold = |y: &Vector| seat_force(&p, seat, y, u) + ff;
+                let g1 = hold(&y1);
+                if g1 >= 0.0 {
+                    self.commit(t0 + h, &y1);
+                    return;
+                }
+                let y0 = self.state.vector();
+                let g0 = hold(&y0);
+                // Root of -hold: negative while held, >= 0 once released.
+                let (theta, y) = if g0 < 0.0 {
+                    (0.0, y0)
+                } else {
+                    locate_root(
+                        |th| {
+                            let y = self.step(th, u);
+                            (-hold(&y), y)
+                        },
+                        h,
+                        -g0,
+                        (-g1, y1),
+                        EVENT_TIME_TOLERANCE_S,
+                    )
+                };
+                self.commit(t0 + theta, &y);
+                self.state.contact = Contact::Free;
+                events.push(SeatEvent::Depart {
+                    time_s: t0 + theta,
+                    seat,
+                    holding_current_a: self.state.current(seat),
+                });
+            }
+        }
+    }
+
+    fn commit(&mut self, t: f64, y: &Vector) {
+        self.state.set_vector(y);
+        self.state.time_s = t;
+    }
+
+    /// Mechanical energy: kinetic plus the two springs' potential relative to mid travel [J].
+    pub fn mechanical_energy_j(&self) -> f64 {
+        let m = &self.params.mechanical;
+        let s = &self.state;
+        0.5 * m.mass_kg * s.velocity_mps * s.velocity_mps
+            + m.spring_n_per_m * s.position_m * s.position_m
+    }
+}

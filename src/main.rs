@@ -1,0 +1,5 @@
+//! `camless`: one command, thin over the library crates. `main` only parses and calls `run`.
+
+fn main() {
+    println!("camless: being written");
+}
