@@ -28,6 +28,16 @@ pub struct Trace {
 }
 
 impl Trace {
+    /// Mean of `f` over the samples at or after `from_s`; `None` if there are none.
+    pub fn mean_after(&self, from_s: f64, f: impl Fn(&TraceSample) -> f64) -> Option<f64> {
+        let (sum, n) = self
+            .samples
+            .iter()
+            .filter(|s| s.time_s >= from_s)
+            .fold((0.0, 0usize), |(a, n), s| (a + f(s), n + 1));
+        (n > 0).then(|| sum / n as f64)
+    }
+
     fn record(&mut self, s: &ActuatorState, u: &PlantInput) {
         self.samples.push(TraceSample {
             time_s: s.time_s,
@@ -369,6 +379,10 @@ pub struct OpenLoopCatchResult {
     pub caught: bool,
     /// Highest catching-coil current [A].
     pub peak_catch_current_a: f64,
+    /// Catching-coil current at the first touch [A].
+    pub current_at_contact_a: Option<f64>,
+    /// Simulated time of the first touch [s].
+    pub contact_time_s: Option<f64>,
     #[serde(skip)]
     pub trace: Trace,
 }
@@ -389,6 +403,8 @@ pub fn open_loop_catch(bench: &Bench, setup: &OpenLoopCatchSetup) -> OpenLoopCat
     let mut trace = Trace::default();
     let mut t0: Option<f64> = None;
     let mut touch: Option<(f64, f64)> = None;
+    let mut current_at_contact = None;
+    let mut contact_time = None;
     let mut peak: f64 = 0.0;
     let mut u = PlantInput::default();
     trace.record(&plant.state, &u);
@@ -425,6 +441,10 @@ pub fn open_loop_catch(bench: &Bench, setup: &OpenLoopCatchSetup) -> OpenLoopCat
                     ..
                 } if seat == to && touch.is_none() => {
                     touch = Some((impact_velocity_mps, time_s - t0.unwrap_or(time_s)));
+                    contact_time = Some(time_s);
+                    // Events are located inside the interval; the state is at its end, which is
+                    // at most one sample later: good enough for a current that changes slowly.
+                    current_at_contact = Some(plant.state.current(to));
                 }
                 _ => {}
             }
@@ -437,6 +457,8 @@ pub fn open_loop_catch(bench: &Bench, setup: &OpenLoopCatchSetup) -> OpenLoopCat
         transition_ms: touch.map(|t| t.1 * 1e3),
         caught: plant.state.contact == Contact::Seated(to),
         peak_catch_current_a: peak,
+        current_at_contact_a: current_at_contact,
+        contact_time_s: contact_time,
         trace,
     }
 }

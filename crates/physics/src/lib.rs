@@ -12,6 +12,7 @@ pub mod integrate;
 pub mod magnetics;
 pub mod params;
 pub mod sensors;
+pub mod validation;
 
 pub use actuator::{
     Actuator, ActuatorState, Contact, PlantInput, Seat, SeatEvent, SeatEvents,
