@@ -18,7 +18,11 @@ fn check(id: &str) {
         .into_iter()
         .find(|c| c.id == id)
         .unwrap();
-    assert!(c.pass, "{id} fails: {} (tolerance {})", c.measured, c.tolerance);
+    assert!(
+        c.pass,
+        "{id} fails: {} (tolerance {})",
+        c.measured, c.tolerance
+    );
 }
 
 #[test]
@@ -56,7 +60,10 @@ fn p4_holding_current_holds_and_release_current() {
 #[test]
 fn p5_zero_voltage_release_delay() {
     let d = figures().zero_voltage.release_delay_ms;
-    assert!((25.0..=45.0).contains(&d), "zero-voltage release delay {d} ms");
+    assert!(
+        (25.0..=45.0).contains(&d),
+        "zero-voltage release delay {d} ms"
+    );
     check("P5");
 }
 
@@ -87,7 +94,10 @@ fn p8_no_saturation_overestimates_force_and_underpredicts_current() {
     assert!(f.unsaturated_force_ratio_min >= 1.0 - 1e-12);
     assert!(f.unsaturated_force_ratio_max > 1.05);
     let (full, unsat) = f.catch_current_after_contact_a;
-    assert!(unsat < full, "current after contact: {unsat} A without saturation, {full} A with");
+    assert!(
+        unsat < full,
+        "current after contact: {unsat} A without saturation, {full} A with"
+    );
     let (v_full, v_unsat) = f.catch_contact_velocity_mps;
     assert!(v_unsat > v_full, "the simplified model lands harder");
     check("P8");

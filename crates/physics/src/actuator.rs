@@ -254,7 +254,9 @@ pub fn derivatives(p: &ActuatorParams, contact: Contact, y: &Vector, u: &PlantIn
     let power = u.voltage_upper_v * iu + u.voltage_lower_v * il;
     let dv = match contact {
         Contact::Free => {
-            (fu - fl - 2.0 * mech.spring_n_per_m * z - mech.damping_n_s_per_m * v
+            (fu - fl
+                - 2.0 * mech.spring_n_per_m * z
+                - mech.damping_n_s_per_m * v
                 - mech.friction_n * (v / FRICTION_SMOOTHING_MPS).tanh()
                 + u.gas_force_n)
                 / mech.mass_kg

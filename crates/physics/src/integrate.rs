@@ -67,7 +67,11 @@ pub fn dopri5_step(f: &impl Fn(&Vector) -> Vector, y: &Vector, h: f64) -> (Vecto
     let k2 = f(&axpy(y, h, &[(A21, &k1)]));
     let k3 = f(&axpy(y, h, &[(A31, &k1), (A32, &k2)]));
     let k4 = f(&axpy(y, h, &[(A41, &k1), (A42, &k2), (A43, &k3)]));
-    let k5 = f(&axpy(y, h, &[(A51, &k1), (A52, &k2), (A53, &k3), (A54, &k4)]));
+    let k5 = f(&axpy(
+        y,
+        h,
+        &[(A51, &k1), (A52, &k2), (A53, &k3), (A54, &k4)],
+    ));
     let k6 = f(&axpy(
         y,
         h,
@@ -81,8 +85,7 @@ pub fn dopri5_step(f: &impl Fn(&Vector) -> Vector, y: &Vector, h: f64) -> (Vecto
     let k7 = f(&y5);
     let mut err = [0.0; N];
     for j in 0..N {
-        err[j] =
-            h * (E1 * k1[j] + E3 * k3[j] + E4 * k4[j] + E5 * k5[j] + E6 * k6[j] + E7 * k7[j]);
+        err[j] = h * (E1 * k1[j] + E3 * k3[j] + E4 * k4[j] + E5 * k5[j] + E6 * k6[j] + E7 * k7[j]);
     }
     (y5, err)
 }

@@ -173,24 +173,102 @@ impl ActuatorParams {
     /// curves over the whole travel (the saturated branch must lie above the linear one).
     pub fn validate(&self) -> Result<(), ParamError> {
         let m = &self.mechanical;
-        check("mechanical.mass_kg", m.mass_kg, 1e-3, 10.0, "in 0.001..=10 kg")?;
-        check("mechanical.spring_n_per_m", m.spring_n_per_m, 1.0, 1e7, "in 1..=1e7 N/m")?;
-        check("mechanical.damping_n_s_per_m", m.damping_n_s_per_m, 0.0, 1e4, "in 0..=1e4 N s/m")?;
-        check("mechanical.friction_n", m.friction_n, 0.0, 1e4, "in 0..=1e4 N")?;
-        check("mechanical.half_travel_m", m.half_travel_m, 1e-4, 0.05, "in 1e-4..=0.05 m")?;
-        check("mechanical.restitution", m.restitution, 0.0, 1.0, "in 0..=1")?;
+        check(
+            "mechanical.mass_kg",
+            m.mass_kg,
+            1e-3,
+            10.0,
+            "in 0.001..=10 kg",
+        )?;
+        check(
+            "mechanical.spring_n_per_m",
+            m.spring_n_per_m,
+            1.0,
+            1e7,
+            "in 1..=1e7 N/m",
+        )?;
+        check(
+            "mechanical.damping_n_s_per_m",
+            m.damping_n_s_per_m,
+            0.0,
+            1e4,
+            "in 0..=1e4 N s/m",
+        )?;
+        check(
+            "mechanical.friction_n",
+            m.friction_n,
+            0.0,
+            1e4,
+            "in 0..=1e4 N",
+        )?;
+        check(
+            "mechanical.half_travel_m",
+            m.half_travel_m,
+            1e-4,
+            0.05,
+            "in 1e-4..=0.05 m",
+        )?;
+        check(
+            "mechanical.restitution",
+            m.restitution,
+            0.0,
+            1.0,
+            "in 0..=1",
+        )?;
         let g = &self.magnet;
-        check("magnet.resistance_ohm", g.resistance_ohm, 1e-3, 1e3, "in 0.001..=1000 ohm")?;
+        check(
+            "magnet.resistance_ohm",
+            g.resistance_ohm,
+            1e-3,
+            1e3,
+            "in 0.001..=1000 ohm",
+        )?;
         check("magnet.k1_h_m", g.k1_h_m, 1e-9, 1.0, "in 1e-9..=1 H m")?;
         check("magnet.k2_m", g.k2_m, 1e-8, 0.01, "in 1e-8..=0.01 m")?;
         check("magnet.k3_h", g.k3_h, -10.0, 10.0, "in -10..=10 H")?;
         check("magnet.k6_a", g.k6_a, 1e-4, 100.0, "in 1e-4..=100 A")?;
-        check("magnet.k7_a_per_m", g.k7_a_per_m, 0.0, 1e7, "in 0..=1e7 A/m")?;
-        check("magnet.force_max_at_seat_n", g.force_max_at_seat_n, 1.0, 1e6, "in 1..=1e6 N")?;
-        check("magnet.force_max_gap_m", g.force_max_gap_m, 1e-5, 1.0, "in 1e-5..=1 m")?;
-        check("magnet.chi2_min_at_seat_h", g.chi2_min_at_seat_h, 1e-6, 100.0, "in 1e-6..=100 H")?;
-        check("magnet.chi2_min_gap_m", g.chi2_min_gap_m, 1e-6, 1.0, "in 1e-6..=1 m")?;
-        check("magnet.chi2_decay_per_a", g.chi2_decay_per_a, 1e-3, 1e5, "in 0.001..=1e5 1/A")?;
+        check(
+            "magnet.k7_a_per_m",
+            g.k7_a_per_m,
+            0.0,
+            1e7,
+            "in 0..=1e7 A/m",
+        )?;
+        check(
+            "magnet.force_max_at_seat_n",
+            g.force_max_at_seat_n,
+            1.0,
+            1e6,
+            "in 1..=1e6 N",
+        )?;
+        check(
+            "magnet.force_max_gap_m",
+            g.force_max_gap_m,
+            1e-5,
+            1.0,
+            "in 1e-5..=1 m",
+        )?;
+        check(
+            "magnet.chi2_min_at_seat_h",
+            g.chi2_min_at_seat_h,
+            1e-6,
+            100.0,
+            "in 1e-6..=100 H",
+        )?;
+        check(
+            "magnet.chi2_min_gap_m",
+            g.chi2_min_gap_m,
+            1e-6,
+            1.0,
+            "in 1e-6..=1 m",
+        )?;
+        check(
+            "magnet.chi2_decay_per_a",
+            g.chi2_decay_per_a,
+            1e-3,
+            1e5,
+            "in 0.001..=1e5 1/A",
+        )?;
         let d = &self.driver;
         check("driver.supply_v", d.supply_v, 1.0, 1000.0, "in 1..=1000 V")?;
         check("driver.pwm_hz", d.pwm_hz, 100.0, 1e6, "in 100..=1e6 Hz")?;

@@ -31,17 +31,34 @@ fn holding_current_keeps_the_armature_seated_with_either_integrator() {
 fn gas_force_against_opening_pushes_a_weakly_held_armature_off_the_lower_seat() {
     let p = ActuatorParams::default();
     // 0.2 A holds the lower seat alone but not against 300 N of gas force towards +z.
-    let mut a = Actuator::new(p, ActuatorState::held(&p, Seat::Lower, 0.2), Method::default());
+    let mut a = Actuator::new(
+        p,
+        ActuatorState::held(&p, Seat::Lower, 0.2),
+        Method::default(),
+    );
     let hold = PlantInput::default().with_voltage(Seat::Lower, 1.0);
     assert!(a.advance(5e-3, &hold).is_empty());
-    let gas = PlantInput { gas_force_n: 300.0, ..hold };
+    let gas = PlantInput {
+        gas_force_n: 300.0,
+        ..hold
+    };
     let events = a.advance(1e-3, &gas);
     let departs: Vec<_> = events
         .iter()
-        .filter(|e| matches!(e, SeatEvent::Depart { seat: Seat::Lower, .. }))
+        .filter(|e| {
+            matches!(
+                e,
+                SeatEvent::Depart {
+                    seat: Seat::Lower,
+                    ..
+                }
+            )
+        })
         .collect();
     assert_eq!(departs.len(), 1, "{events:?}");
-    let SeatEvent::Depart { time_s, .. } = *departs[0] else { unreachable!() };
+    let SeatEvent::Depart { time_s, .. } = *departs[0] else {
+        unreachable!()
+    };
     // The force balance fails at once when the gas force steps up.
     assert!((time_s - 5e-3).abs() < 1e-9, "departure at {time_s}");
 }
@@ -49,11 +66,20 @@ fn gas_force_against_opening_pushes_a_weakly_held_armature_off_the_lower_seat() 
 #[test]
 fn departure_instant_is_where_the_force_balance_fails() {
     let p = ActuatorParams::default();
-    let mut a = Actuator::new(p, ActuatorState::held(&p, Seat::Upper, 0.4), Method::default());
+    let mut a = Actuator::new(
+        p,
+        ActuatorState::held(&p, Seat::Upper, 0.4),
+        Method::default(),
+    );
     let mut depart = None;
     while depart.is_none() && a.state.time_s < 0.1 {
         for e in a.advance(1e-4, &PlantInput::default()).iter() {
-            if let SeatEvent::Depart { holding_current_a, time_s, .. } = *e {
+            if let SeatEvent::Depart {
+                holding_current_a,
+                time_s,
+                ..
+            } = *e
+            {
                 depart = Some((time_s, holding_current_a));
             }
         }
@@ -62,7 +88,10 @@ fn departure_instant_is_where_the_force_balance_fails() {
     let m = &p.magnet;
     let spring = 2.0 * p.mechanical.spring_n_per_m * p.mechanical.half_travel_m;
     let residual = m.force(0.0, i) + p.mechanical.friction_n - spring;
-    assert!(residual.abs() < 1e-3, "force balance off by {residual} N at departure");
+    assert!(
+        residual.abs() < 1e-3,
+        "force balance off by {residual} N at departure"
+    );
 }
 
 #[test]
@@ -79,7 +108,13 @@ fn landing_with_restitution_rebounds_then_comes_to_rest() {
     let mut touches = Vec::new();
     for _ in 0..2000 {
         for e in a.advance(1e-5, &push).iter() {
-            if let SeatEvent::Touch { impact_velocity_mps, rebound, seat, .. } = *e {
+            if let SeatEvent::Touch {
+                impact_velocity_mps,
+                rebound,
+                seat,
+                ..
+            } = *e
+            {
                 touches.push((seat, impact_velocity_mps, rebound));
             }
         }
@@ -89,7 +124,10 @@ fn landing_with_restitution_rebounds_then_comes_to_rest() {
     for w in touches.windows(2) {
         let ratio = w[1].1 / w[0].1;
         // Restitution halves the speed at the seat; damping and friction take a little more.
-        assert!((0.45..=0.5).contains(&ratio), "rebound ratio {ratio} in {touches:?}");
+        assert!(
+            (0.45..=0.5).contains(&ratio),
+            "rebound ratio {ratio} in {touches:?}"
+        );
     }
     assert!(touches[..touches.len() - 1].iter().all(|t| t.2));
     assert!(!touches.last().unwrap().2, "the last touch rests");

@@ -17,7 +17,10 @@ fn pwm_output_averages_to_the_command_over_a_period() {
             .sum::<f64>()
             / n as f64;
         let want = d.clip(cmd);
-        assert!((mean - want).abs() < 0.01, "command {cmd}: mean {mean}, want {want}");
+        assert!(
+            (mean - want).abs() < 0.01,
+            "command {cmd}: mean {mean}, want {want}"
+        );
     }
 }
 
@@ -34,9 +37,18 @@ fn switching_pwm_catch_matches_the_averaged_model() {
     let pwm = open_loop_catch(&bench, &setup);
     // Up to the touch: what happens after a rebound at holding voltage is marginal in open loop.
     let (ta, tp) = (avg.transition_ms.unwrap(), pwm.transition_ms.unwrap());
-    assert!((ta - tp).abs() < 0.1, "transition {ta} ms averaged vs {tp} ms PWM");
-    let (va, vp) = (avg.contact_velocity_mps.unwrap(), pwm.contact_velocity_mps.unwrap());
-    assert!((va - vp).abs() / va < 0.02, "contact velocity {va} vs {vp} m/s");
+    assert!(
+        (ta - tp).abs() < 0.1,
+        "transition {ta} ms averaged vs {tp} ms PWM"
+    );
+    let (va, vp) = (
+        avg.contact_velocity_mps.unwrap(),
+        pwm.contact_velocity_mps.unwrap(),
+    );
+    assert!(
+        (va - vp).abs() / va < 0.02,
+        "contact velocity {va} vs {vp} m/s"
+    );
 }
 
 #[test]
@@ -49,14 +61,21 @@ fn position_sensor_noise_and_quantisation() {
     let mut s = Sensor::new(params, 7);
     let readings: Vec<f64> = (0..20_000).map(|_| s.measure(1.234_567e-3)).collect();
     let mean = readings.iter().sum::<f64>() / readings.len() as f64;
-    let rms = (readings.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / readings.len() as f64).sqrt();
+    let rms =
+        (readings.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / readings.len() as f64).sqrt();
     assert!((mean - 1.234_567e-3).abs() < 1e-7, "mean {mean}");
     // Quantisation adds q^2/12 of variance to the noise.
     let expected = (5e-6f64.powi(2) + 1e-12 / 12.0).sqrt();
-    assert!((rms - expected).abs() / expected < 0.03, "rms {rms} vs {expected}");
+    assert!(
+        (rms - expected).abs() / expected < 0.03,
+        "rms {rms} vs {expected}"
+    );
     for r in &readings {
         let steps = r / 1e-6;
-        assert!((steps - steps.round()).abs() < 1e-6, "{r} is not on the 1 um grid");
+        assert!(
+            (steps - steps.round()).abs() < 1e-6,
+            "{r} is not on the 1 um grid"
+        );
     }
 }
 
@@ -65,7 +84,9 @@ fn sensors_are_deterministic_per_seed() {
     let p = SensorParams::CURRENT;
     let run = |seed| {
         let mut s = Sensor::new(p, seed);
-        (0..100).map(|k| s.measure(k as f64 * 0.01)).collect::<Vec<_>>()
+        (0..100)
+            .map(|k| s.measure(k as f64 * 0.01))
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(1), run(1));
     assert_ne!(run(1), run(2));

@@ -24,8 +24,15 @@ fn driven_position(method: Method, t_end: f64) -> [f64; 3] {
         gas_force_n: 0.0,
     };
     a.advance(t_end, &u);
-    assert!(a.state.position_m.abs() < 3.9e-3, "must stay clear of the seats");
-    [a.state.position_m, a.state.velocity_mps, a.state.current_upper_a]
+    assert!(
+        a.state.position_m.abs() < 3.9e-3,
+        "must stay clear of the seats"
+    );
+    [
+        a.state.position_m,
+        a.state.velocity_mps,
+        a.state.current_upper_a,
+    ]
 }
 
 #[test]
@@ -40,12 +47,20 @@ fn rk4_is_fourth_order_by_step_halving() {
     );
     let err = |h: f64| {
         let y = driven_position(Method::Rk4 { step_s: h }, t);
-        ((y[0] - reference[0]) / 4e-3).abs() + (y[1] - reference[1]).abs() + (y[2] - reference[2]).abs()
+        ((y[0] - reference[0]) / 4e-3).abs()
+            + (y[1] - reference[1]).abs()
+            + (y[2] - reference[2]).abs()
     };
     let (e1, e2, e3) = (err(20e-6), err(10e-6), err(5e-6));
     let (r1, r2) = (e1 / e2, e2 / e3);
-    assert!((12.0..=20.0).contains(&r1), "error ratio {r1} (errors {e1:e}, {e2:e})");
-    assert!((12.0..=20.0).contains(&r2), "error ratio {r2} (errors {e2:e}, {e3:e})");
+    assert!(
+        (12.0..=20.0).contains(&r1),
+        "error ratio {r1} (errors {e1:e}, {e2:e})"
+    );
+    assert!(
+        (12.0..=20.0).contains(&r2),
+        "error ratio {r2} (errors {e2:e}, {e3:e})"
+    );
 }
 
 #[test]
@@ -64,7 +79,10 @@ fn dormand_prince_error_follows_tolerance() {
     };
     let (coarse, fine) = (err(1e-3), err(1e-8));
     assert!(coarse < 1e-2, "coarse error {coarse:e}");
-    assert!(fine < coarse / 100.0, "tightening the tolerance must help: {coarse:e} -> {fine:e}");
+    assert!(
+        fine < coarse / 100.0,
+        "tightening the tolerance must help: {coarse:e} -> {fine:e}"
+    );
 }
 
 /// Elastic bounces between the seats for 50 ms: mechanical energy is conserved, and each
@@ -99,11 +117,22 @@ fn check_bounces(method: Method, energy_tol: f64, velocity_tol: f64) {
     let z0 = p.mechanical.half_travel_m;
     let vc = (v0 * v0 - w2 * z0 * z0).sqrt();
     let t1 = (z0 * w2.sqrt() / v0).asin() / w2.sqrt();
-    assert!(touches.len() > 20, "expected many bounces, got {}", touches.len());
+    assert!(
+        touches.len() > 20,
+        "expected many bounces, got {}",
+        touches.len()
+    );
     assert!(drift < energy_tol, "energy drift {drift:e}");
-    assert!((touches[0].0 - t1).abs() < 1e-9, "first touch at {} s, closed form {t1} s", touches[0].0);
+    assert!(
+        (touches[0].0 - t1).abs() < 1e-9,
+        "first touch at {} s, closed form {t1} s",
+        touches[0].0
+    );
     for (t, v) in &touches {
-        assert!((v - vc).abs() / vc < velocity_tol, "contact velocity {v} at {t} s, closed form {vc}");
+        assert!(
+            (v - vc).abs() / vc < velocity_tol,
+            "contact velocity {v} at {t} s, closed form {vc}"
+        );
     }
 }
 
@@ -131,5 +160,9 @@ fn free_oscillation_frequency_matches_closed_form() {
     let w = (2.0 * p.mechanical.spring_n_per_m / p.mechanical.mass_kg).sqrt();
     let t = 10.0 * std::f64::consts::TAU / w;
     a.advance(t, &PlantInput::default());
-    assert!((a.state.position_m - 2e-3).abs() < 1e-12, "after 10 periods z = {}", a.state.position_m);
+    assert!(
+        (a.state.position_m - 2e-3).abs() < 1e-12,
+        "after 10 periods z = {}",
+        a.state.position_m
+    );
 }

@@ -14,17 +14,28 @@ fn nominal_parameters_round_trip_through_toml() {
 fn error_for(edit: impl Fn(&mut ActuatorParams)) -> String {
     let mut p = ActuatorParams::default();
     edit(&mut p);
-    ActuatorParams::from_toml_str(&p.to_toml_string()).unwrap_err().to_string()
+    ActuatorParams::from_toml_str(&p.to_toml_string())
+        .unwrap_err()
+        .to_string()
 }
 
 #[test]
 fn out_of_range_values_name_field_value_and_range() {
     let msg = error_for(|p| p.mechanical.mass_kg = -1.0);
-    assert!(msg.contains("mechanical.mass_kg") && msg.contains("-1") && msg.contains("kg"), "{msg}");
+    assert!(
+        msg.contains("mechanical.mass_kg") && msg.contains("-1") && msg.contains("kg"),
+        "{msg}"
+    );
     let msg = error_for(|p| p.magnet.resistance_ohm = 0.0);
-    assert!(msg.contains("magnet.resistance_ohm") && msg.contains("got 0"), "{msg}");
+    assert!(
+        msg.contains("magnet.resistance_ohm") && msg.contains("got 0"),
+        "{msg}"
+    );
     let msg = error_for(|p| p.mechanical.restitution = 1.5);
-    assert!(msg.contains("mechanical.restitution") && msg.contains("1.5"), "{msg}");
+    assert!(
+        msg.contains("mechanical.restitution") && msg.contains("1.5"),
+        "{msg}"
+    );
     let msg = error_for(|p| p.driver.pwm_hz = f64::NAN);
     assert!(msg.contains("driver.pwm_hz"), "{msg}");
 }
@@ -32,7 +43,10 @@ fn out_of_range_values_name_field_value_and_range() {
 #[test]
 fn inconsistent_saturation_curves_are_rejected() {
     let msg = error_for(|p| p.magnet.force_max_at_seat_n = 1000.0);
-    assert!(msg.contains("F_max") && msg.contains("force_max_at_seat_n"), "{msg}");
+    assert!(
+        msg.contains("F_max") && msg.contains("force_max_at_seat_n"),
+        "{msg}"
+    );
 }
 
 #[test]
