@@ -8,6 +8,7 @@
 pub mod actuator;
 pub mod driver;
 pub mod experiments;
+pub mod identify;
 pub mod integrate;
 pub mod magnetics;
 pub mod params;
