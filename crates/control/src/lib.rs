@@ -8,12 +8,15 @@
 //! allocation per tick.
 
 pub mod holding;
+pub mod lq;
+pub mod observer;
+pub mod reference;
 pub mod valve;
 
 pub use camless_physics::Seat;
 pub use valve::{
-    ControllerConfig, ControllerKind, LearningStatus, OpenLoopCatch, Phase, StateEstimate,
-    TransitionLog, ValveController,
+    ControllerConfig, ControllerKind, DesignError, LearningStatus, LqDesign, LqSettings,
+    OpenLoopCatch, Phase, StateEstimate, TransitionLog, ValveController,
 };
 
 /// What the controller reads at each sample.

@@ -2,9 +2,13 @@
 //! holding -> release (reverse pulse) -> flight (catch law) -> landing -> holding on the other seat.
 
 use crate::holding::CurrentLoop;
+use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
+use crate::observer::{Observer, ObserverGains};
+use crate::reference::{Reference, ReferenceError, ReferencePlan};
 use crate::{CoilCommand, Measurement, Seat};
-use camless_physics::ActuatorParams;
+use camless_physics::{ActuatorParams, ActuatorState, PlantInput};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// The paper's one-step catching voltage (Fig. 2): `duty` x supply on the catching coil from
 /// `tau1` after motion start, holding from `tau2`.
@@ -26,10 +30,172 @@ impl Default for OpenLoopCatch {
     }
 }
 
+/// Settings of the two-stage LQ feedback.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LqSettings {
+    pub plan: ReferencePlan,
+    /// Far-region weights: the current error dominates (the magnet is weak far from the seat,
+    /// so the flux must simply be on schedule when the armature arrives).
+    pub far: LqWeights,
+    /// Near-region weights: position and velocity errors dominate (where the force acts).
+    pub near: LqWeights,
+    /// Catching-coil gap below which the near gains apply [m].
+    pub switch_gap_m: f64,
+    pub observer: ObserverGains,
+    /// Learn the feedforward from cycle to cycle.
+    pub learning: bool,
+}
+
+impl Default for LqSettings {
+    fn default() -> Self {
+        Self {
+            plan: ReferencePlan::default(),
+            far: LqWeights {
+                position_m: 1e-3,
+                velocity_mps: 1.0,
+                current_a: 0.05,
+                voltage_v: 100.0,
+            },
+            near: LqWeights {
+                position_m: 20e-6,
+                velocity_mps: 0.05,
+                current_a: 1.0,
+                voltage_v: 100.0,
+            },
+            switch_gap_m: 0.5e-3,
+            observer: ObserverGains::default(),
+            learning: false,
+        }
+    }
+}
+
 /// Which law drives the catching coil during the flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ControllerKind {
+    /// The paper's one-step catching voltage.
     OpenLoop(OpenLoopCatch),
+    /// Model-planned reference, two-stage LQ state feedback on observer estimates.
+    Lq(LqSettings),
+}
+
+impl ControllerKind {
+    /// The two-stage LQ controller with its documented default weights.
+    pub fn lq() -> Self {
+        ControllerKind::Lq(LqSettings::default())
+    }
+
+    /// The same with cycle-to-cycle learning of the feedforward.
+    pub fn lq_learn() -> Self {
+        ControllerKind::Lq(LqSettings {
+            learning: true,
+            ..LqSettings::default()
+        })
+    }
+}
+
+/// Why a controller could not be designed for a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DesignError {
+    #[error("planning the {to:?} transition: {source}")]
+    Reference {
+        to: Seat,
+        #[source]
+        source: ReferenceError,
+    },
+    #[error("LQ design of the {stage} stage towards {to:?}: {source}")]
+    Lq {
+        to: Seat,
+        stage: &'static str,
+        #[source]
+        source: LqError,
+    },
+}
+
+/// What is designed once per model and direction: the reference and the two gain sets.
+#[derive(Debug, Clone)]
+pub struct DirectionDesign {
+    pub reference: Reference,
+    pub far: LqGains,
+    pub near: LqGains,
+}
+
+/// The design of an LQ controller for one model: both directions. Shared between controllers
+/// (an `Arc`), since planning takes tens of milliseconds and depends only on the model.
+#[derive(Debug, Clone)]
+pub struct LqDesign {
+    pub settings: LqSettings,
+    /// Index 0: towards the upper seat; 1: towards the lower seat.
+    pub directions: [DirectionDesign; 2],
+}
+
+fn direction_index(to: Seat) -> usize {
+    match to {
+        Seat::Upper => 0,
+        Seat::Lower => 1,
+    }
+}
+
+impl LqDesign {
+    /// Plans both references and solves the Riccati equations of both stages.
+    pub fn new(
+        model: &ActuatorParams,
+        settings: LqSettings,
+        sample_hz: f64,
+    ) -> Result<Self, DesignError> {
+        let dt = 1.0 / sample_hz;
+        let one = |to: Seat| -> Result<DirectionDesign, DesignError> {
+            let reference = Reference::plan(model, to, &settings.plan, dt)
+                .map_err(|source| DesignError::Reference { to, source })?;
+            let z0 = model.mechanical.half_travel_m;
+            // Operating points: the reference where it crosses 2 mm (far) and the switch gap (near).
+            let at_gap = |gap: f64| {
+                let s = reference
+                    .samples()
+                    .iter()
+                    .find(|r| z0 - r.position_m <= gap)
+                    .copied()
+                    .unwrap_or_default();
+                OperatingPoint {
+                    gap_m: gap,
+                    current_a: s.current_a.max(0.1),
+                    velocity_mps: s.velocity_mps,
+                }
+            };
+            let far =
+                lq::design(model, to, &at_gap(2e-3), &settings.far, dt).map_err(|source| {
+                    DesignError::Lq {
+                        to,
+                        stage: "far",
+                        source,
+                    }
+                })?;
+            let near = lq::design(
+                model,
+                to,
+                &at_gap(0.5 * settings.switch_gap_m),
+                &settings.near,
+                dt,
+            )
+            .map_err(|source| DesignError::Lq {
+                to,
+                stage: "near",
+                source,
+            })?;
+            Ok(DirectionDesign {
+                reference,
+                far,
+                near,
+            })
+        };
+        Ok(Self {
+            settings,
+            directions: [one(Seat::Upper)?, one(Seat::Lower)?],
+        })
+    }
+
+    pub fn direction(&self, to: Seat) -> &DirectionDesign {
+        &self.directions[direction_index(to)]
+    }
 }
 
 /// Settings of a valve controller that are not the plant model.
@@ -72,7 +238,9 @@ pub enum Phase {
     Holding { seat: Seat },
     /// Reverse pulse on the holding coil of `from`, waiting for the armature to move.
     Releasing { from: Seat, command_s: f64 },
-    /// In flight towards `to`; `motion_start_s` is the estimated instant the armature left.
+    /// In flight towards `to`. `motion_start_s` is the time origin of the catching law: the
+    /// estimated instant the armature left (open loop) or the release command (LQ, whose
+    /// reference starts at the command).
     Flight { to: Seat, motion_start_s: f64 },
     /// The flight did not land: holding the coil of `to` at full current to recapture.
     Recovering { to: Seat, since_s: f64 },
@@ -113,9 +281,19 @@ pub struct ValveController {
     pub config: ControllerConfig,
     /// What the controller believes the actuator to be.
     pub model: ActuatorParams,
+    /// The LQ design (references and gains), shared between controllers of one model.
+    design: Option<Arc<LqDesign>>,
+    observer: Observer,
+    /// The command of the last sample: what the drivers apply until the next one.
+    last_command: CoilCommand,
+    estimate: Option<StateEstimate>,
+    reference: Option<StateEstimate>,
     phase: Phase,
     current_loop: CurrentLoop,
     pulse_active: bool,
+    /// Whether the position sensor has shown the armature leaving (LQ flights start at the
+    /// command, before that).
+    motion_seen: bool,
     pending_release_s: Option<f64>,
     landing_count: u32,
     log: TransitionLog,
@@ -123,14 +301,54 @@ pub struct ValveController {
 }
 
 impl ValveController {
-    /// A controller holding the armature on `seat`.
-    pub fn new(config: ControllerConfig, model: ActuatorParams, seat: Seat) -> Self {
+    /// A controller holding the armature on `seat`; designs the LQ stages if the kind needs them
+    /// (tens of milliseconds: share a design with [`Self::with_design`] when making many).
+    pub fn new(
+        config: ControllerConfig,
+        model: ActuatorParams,
+        seat: Seat,
+    ) -> Result<Self, DesignError> {
+        let design = match config.kind {
+            ControllerKind::Lq(settings) => {
+                Some(Arc::new(LqDesign::new(&model, settings, config.sample_hz)?))
+            }
+            ControllerKind::OpenLoop(_) => None,
+        };
+        Ok(Self::build(config, model, seat, design))
+    }
+
+    /// A controller that uses an existing design (which must be for `model` and `config`).
+    pub fn with_design(
+        config: ControllerConfig,
+        model: ActuatorParams,
+        seat: Seat,
+        design: Arc<LqDesign>,
+    ) -> Self {
+        Self::build(config, model, seat, Some(design))
+    }
+
+    fn build(
+        config: ControllerConfig,
+        model: ActuatorParams,
+        seat: Seat,
+        design: Option<Arc<LqDesign>>,
+    ) -> Self {
+        let gains = match config.kind {
+            ControllerKind::Lq(s) => s.observer,
+            ControllerKind::OpenLoop(_) => ObserverGains::default(),
+        };
         Self {
             config,
             model,
+            design,
+            observer: Observer::new(model, gains, ActuatorState::seated(&model, seat)),
+            last_command: CoilCommand::default(),
+            estimate: None,
+            reference: None,
             phase: Phase::Holding { seat },
             current_loop: CurrentLoop::new(model.magnet.resistance_ohm, model.driver.supply_v),
             pulse_active: false,
+            motion_seen: false,
             pending_release_s: None,
             landing_count: 0,
             log: TransitionLog::default(),
@@ -161,6 +379,21 @@ impl ValveController {
 
     /// One control sample.
     pub fn step(&mut self, m: &Measurement) -> CoilCommand {
+        let dt = self.dt();
+        if self.design.is_some() && !matches!(self.phase, Phase::Holding { .. }) {
+            let applied = PlantInput {
+                voltage_upper_v: self.last_command.voltage_upper_v,
+                voltage_lower_v: self.last_command.voltage_lower_v,
+                gas_force_n: 0.0,
+            };
+            self.observer.update(&applied, m.position_m, dt);
+        }
+        let cmd = self.control(m);
+        self.last_command = cmd;
+        cmd
+    }
+
+    fn control(&mut self, m: &Measurement) -> CoilCommand {
         let z0 = self.model.mechanical.half_travel_m;
         let vs = self.model.driver.supply_v;
         let dt = self.dt();
@@ -174,18 +407,31 @@ impl ValveController {
                             command_s: m.time_s,
                         };
                         self.pulse_active = true;
+                        self.observer.reset(ActuatorState::held(
+                            &self.model,
+                            seat,
+                            m.current(seat),
+                        ));
                         self.log = TransitionLog {
                             command_s: m.time_s,
                             ..TransitionLog::default()
                         };
-                        return self.step(m);
+                        if self.design.is_some() {
+                            // The LQ reference starts at the command: the catching coil builds
+                            // flux before the sensor can see the motion.
+                            self.phase = Phase::Flight {
+                                to: seat.opposite(),
+                                motion_start_s: m.time_s,
+                            };
+                            self.motion_seen = false;
+                            self.landing_count = 0;
+                        }
+                        return self.control(m);
                     }
                 }
-                let v = self.current_loop.step(
-                    self.config.holding_current_a,
-                    m.current(seat),
-                    dt,
-                );
+                let v = self
+                    .current_loop
+                    .step(self.config.holding_current_a, m.current(seat), dt);
                 CoilCommand::default().with(seat, v)
             }
             Phase::Releasing { from, command_s } => {
@@ -197,14 +443,15 @@ impl ValveController {
                 }
                 let off_seat = z0 - from.direction() * m.position_m;
                 if off_seat > self.config.motion_threshold_m {
-                    let t0 = m.time_s - self.time_to_travel(self.config.motion_threshold_m);
+                    let t0 = m.time_s
+                        - self.time_to_travel(from.opposite(), self.config.motion_threshold_m);
                     self.log.motion_start_s = t0;
                     self.phase = Phase::Flight {
                         to: from.opposite(),
                         motion_start_s: t0,
                     };
                     self.landing_count = 0;
-                    return self.step(m);
+                    return self.control(m);
                 }
                 let release_v = if self.pulse_active { -vs } else { 0.0 };
                 CoilCommand::default().with(from, release_v)
@@ -217,16 +464,32 @@ impl ValveController {
                 }
                 let release_v = if self.pulse_active { -vs } else { 0.0 };
                 let tau = m.time_s - motion_start_s;
+                if !self.motion_seen
+                    && z0 + to.direction() * m.position_m > self.config.motion_threshold_m
+                {
+                    self.motion_seen = true;
+                    self.log.motion_start_s =
+                        m.time_s - self.time_to_travel(to, self.config.motion_threshold_m);
+                }
                 let gap = z0 - to.direction() * m.position_m;
                 if gap < self.config.landing_window_m {
                     self.landing_count += 1;
                 } else {
                     self.landing_count = 0;
                 }
-                if self.landing_count >= self.config.landing_samples {
+                // An LQ flight follows its reference through the planned touch (the boost that
+                // makes the seat hold is part of it) before handing over to the holding loop.
+                let planned_touch_passed = match (&self.design, self.config.kind) {
+                    (Some(design), ControllerKind::Lq(_)) => {
+                        let r = &design.direction(to).reference;
+                        tau >= r.contact_index as f64 * r.dt_s + 0.5e-3
+                    }
+                    _ => true,
+                };
+                if self.landing_count >= self.config.landing_samples && planned_touch_passed {
                     self.log.landed_s = Some(m.time_s);
                     self.finish(to);
-                    return self.step(m);
+                    return self.control(m);
                 }
                 if tau > self.config.flight_timeout_s {
                     self.log.failed = true;
@@ -234,7 +497,7 @@ impl ValveController {
                         to,
                         since_s: m.time_s,
                     };
-                    return self.step(m);
+                    return self.control(m);
                 }
                 let catch_v = match self.config.kind {
                     ControllerKind::OpenLoop(ol) => {
@@ -246,6 +509,7 @@ impl ValveController {
                             0.0
                         }
                     }
+                    ControllerKind::Lq(settings) => self.lq_voltage(to, tau, &settings),
                 };
                 CoilCommand::default()
                     .with(from, release_v)
@@ -255,7 +519,7 @@ impl ValveController {
                 let gap = z0 - to.direction() * m.position_m;
                 if gap < self.config.landing_window_m && m.time_s - since_s > 2e-3 {
                     self.finish(to);
-                    return self.step(m);
+                    return self.control(m);
                 }
                 // Full voltage until the current is well above holding, then hold there: a
                 // strong magnet pulls the armature in from wherever it swings.
@@ -266,14 +530,53 @@ impl ValveController {
         }
     }
 
-    /// The observer's estimate of the state, if this controller runs an observer.
-    pub fn estimate(&self) -> Option<StateEstimate> {
-        None
+    /// Two-stage LQ: feedforward of the planned voltage plus state feedback on the error of
+    /// the observer's estimate from the reference, far or near gains by the estimated gap.
+    fn lq_voltage(&mut self, to: Seat, tau: f64, settings: &LqSettings) -> f64 {
+        let Some(design) = self.design.as_ref() else {
+            return 0.0;
+        };
+        let dir = design.direction(to);
+        let r = dir.reference.at(tau);
+        let d = to.direction();
+        let z0 = self.model.mechanical.half_travel_m;
+        let est = self.observer.state();
+        let s_hat = d * est.position_m;
+        let v_hat = d * est.velocity_mps;
+        let i_hat = est.current(to);
+        let gains = if z0 - s_hat < settings.switch_gap_m {
+            &dir.near
+        } else {
+            &dir.far
+        };
+        let e = [
+            s_hat - r.position_m,
+            v_hat - r.velocity_mps,
+            i_hat - r.current_a,
+        ];
+        let u = r.voltage_v - (gains.k[0] * e[0] + gains.k[1] * e[1] + gains.k[2] * e[2]);
+        self.estimate = Some(StateEstimate {
+            position_m: est.position_m,
+            velocity_mps: est.velocity_mps,
+            current_a: i_hat,
+        });
+        self.reference = Some(StateEstimate {
+            position_m: d * r.position_m,
+            velocity_mps: d * r.velocity_mps,
+            current_a: r.current_a,
+        });
+        u.clamp(-self.model.driver.supply_v, self.model.driver.supply_v)
     }
 
-    /// The desired state at the last sample, if this controller tracks a reference.
+    /// The observer's estimate of the state during the last flight sample, if this controller
+    /// runs an observer (lab frame: z, dz/dt, catching-coil current).
+    pub fn estimate(&self) -> Option<StateEstimate> {
+        self.estimate
+    }
+
+    /// The reference state at the last flight sample (lab frame), if this controller tracks one.
     pub fn reference(&self) -> Option<StateEstimate> {
-        None
+        self.reference
     }
 
     /// Learning progress, if this controller learns.
@@ -283,14 +586,38 @@ impl ValveController {
 
     fn finish(&mut self, seat: Seat) {
         self.phase = Phase::Holding { seat };
+        self.estimate = None;
+        self.reference = None;
         self.current_loop.reset();
         self.pulse_active = false;
         self.finished = Some(self.log);
     }
 
-    /// Time for the armature, released from rest on a seat, to travel `d` under the spring
-    /// force alone: t = sqrt(2 d m / (2 k_s z0)).
-    fn time_to_travel(&self, d: f64) -> f64 {
+    /// Time for the armature, from leaving its seat, to travel `d` towards `to`: from the
+    /// planned reference when there is one (the releasing coil still pulls at first), else under
+    /// the spring force alone, t = sqrt(2 d m / (2 k_s z0)).
+    fn time_to_travel(&self, to: Seat, d: f64) -> f64 {
+        let z0 = self.model.mechanical.half_travel_m;
+        if let Some(design) = &self.design {
+            let reference = &design.direction(to).reference;
+            if let Some(k) = reference
+                .samples()
+                .iter()
+                .position(|r| r.position_m + z0 >= d)
+            {
+                // Interpolate between the samples around the crossing.
+                let dt = reference.dt_s;
+                if k == 0 {
+                    return 0.0;
+                }
+                let (a, b) = (
+                    reference.samples()[k - 1].position_m + z0,
+                    reference.samples()[k].position_m + z0,
+                );
+                let from_command = (k as f64 - 1.0 + (d - a) / (b - a).max(1e-12)) * dt;
+                return (from_command - reference.release_delay_s).max(0.0);
+            }
+        }
         let mech = &self.model.mechanical;
         let a0 = 2.0 * mech.spring_n_per_m * mech.half_travel_m / mech.mass_kg;
         (2.0 * d / a0).sqrt()
