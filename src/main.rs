@@ -4,6 +4,8 @@
 //! Exit codes: 0 success, 1 a runtime failure (a file, a parameter set, an experiment),
 //! 2 a usage error (clap's own, or a flag value outside its range).
 
+mod bench_figures;
+mod closed_loop;
 mod figures;
 mod identify;
 mod params;
@@ -29,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// The paper's bench experiments on one simulated valve.
+    /// The paper's bench experiments on one simulated valve, and closed-loop runs of the
+    /// controllers in a scenario (transition, sweep, learn).
     #[command(subcommand)]
     Valve(valve::ValveCommand),
     /// Show the effective actuator parameters or check a parameter file.

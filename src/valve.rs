@@ -2,7 +2,7 @@
 //! short table or JSON and optionally drawn as the paper's figure.
 
 use crate::params::ParamSource;
-use crate::{figures, usage};
+use crate::{closed_loop, figures, usage};
 use anyhow::Context;
 use camless_physics::experiments::{
     self, Bench, FreeOscillationSetup, OpenLoopCatchResult, OpenLoopCatchSetup, ReleaseSetup,
@@ -25,6 +25,14 @@ pub enum ValveCommand {
     /// Release by a reverse pulse and catch with one step of voltage: catching duty from tau1
     /// after motion start, holding voltage from tau2 (Figs. 2 and 8).
     Catch(CatchArgs),
+    /// Closed-loop transitions of a controller in a scenario, over many runs of a spread plant:
+    /// the paper's Table 1 (mean, sigma, max, min) plus p99, energy, release delay and failures.
+    Transition(closed_loop::TransitionArgs),
+    /// Open-loop sweep of tau1, tau2 or the catching duty: contact velocity against transition
+    /// time (Figs. 14-15), with closed-loop runs for comparison.
+    Sweep(closed_loop::SweepArgs),
+    /// A learning run of lq-learn: error norm and contact velocity per cycle (Fig. 16).
+    Learn(closed_loop::LearnArgs),
 }
 
 /// Output flags shared by the experiments.
@@ -111,6 +119,9 @@ pub fn run(source: &ParamSource, cmd: &ValveCommand) -> anyhow::Result<()> {
         ValveCommand::Release(args) => release(source, args),
         ValveCommand::Free(args) => free(source, args),
         ValveCommand::Catch(args) => catch(source, args),
+        ValveCommand::Transition(args) => closed_loop::transition(source, args),
+        ValveCommand::Sweep(args) => closed_loop::sweep(source, args),
+        ValveCommand::Learn(args) => closed_loop::learn(source, args),
     }
 }
 
@@ -123,7 +134,7 @@ fn bench(params: ActuatorParams, pwm: bool) -> Bench {
 }
 
 /// Refuses a `--plot` target that is not an SVG file before any simulation runs.
-fn check_plot_path(path: Option<&Path>) -> anyhow::Result<()> {
+pub(crate) fn check_plot_path(path: Option<&Path>) -> anyhow::Result<()> {
     if let Some(p) = path {
         let svg = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
         if !svg {

@@ -5,8 +5,10 @@
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurrentLoop {
     pub resistance_ohm: f64,
-    /// Proportional gain [V/A]. With the ~50 mH saturated seat inductance, 100 V/A gives a
-    /// closed-loop bandwidth of about 2000 rad/s, far above the holding dynamics.
+    /// Proportional gain [V/A]. With the ~50 mH saturated seat inductance, 400 V/A gives a
+    /// closed-loop bandwidth of about 8000 rad/s (0.4 per sample at 20 kHz); below saturation
+    /// (2.9 H on the seat) the loop saturates at the supply and raises the flux as fast as it can,
+    /// which is what a freshly landed armature needs.
     pub kp_v_per_a: f64,
     /// Integral gain [V/(A s)]: removes the error left by a wrong resistance in the model.
     pub ki_v_per_a_s: f64,
@@ -18,7 +20,7 @@ impl CurrentLoop {
     pub fn new(resistance_ohm: f64, supply_v: f64) -> Self {
         Self {
             resistance_ohm,
-            kp_v_per_a: 100.0,
+            kp_v_per_a: 400.0,
             ki_v_per_a_s: 5_000.0,
             supply_v,
             integral_v: 0.0,

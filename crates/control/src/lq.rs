@@ -1,14 +1,17 @@
 //! Linear-quadratic design of the catching-coil feedback: linearise the actuator model at an
 //! operating point, discretise at the controller's sample time, and solve the discrete Riccati
-//! equation (nalgebra). The feedback acts on the error state [position, velocity, catch current]
-//! relative to the reference trajectory.
+//! equation (nalgebra). The feedback acts on the error state [position, velocity, catching-coil
+//! flux linkage] relative to the reference trajectory. Flux rather than current: it is what the
+//! voltage integrates and what sets the force, and it is estimated without the motional EMF.
 
-use camless_physics::actuator::{derivatives, Contact, PlantInput};
+use crate::observer::{flux_derivatives, flux_of_current};
 use camless_physics::{ActuatorParams, Seat};
 use nalgebra::{Matrix3, Matrix4, RowVector3, Vector3};
 use serde::Serialize;
 
 /// Weights of one LQ stage: the cost is sum of (e/scale)^2 over the states plus (u/scale)^2.
+/// The flux scale is given as a current at the operating point (flux = chi2 x current), which is
+/// easier to reason about.
 /// Scales rather than raw weights: "a position error of `position_m` costs as much as a voltage
 /// of `voltage_v`" is how one reasons about them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -28,7 +31,7 @@ pub struct OperatingPoint {
     pub velocity_mps: f64,
 }
 
-/// State feedback gains: u = -K [e_position, e_velocity, e_current] [V/m, V/(m/s), V/A].
+/// State feedback gains: u = -K [e_position, e_velocity, e_flux] [V/m, V/(m/s), V/Wb].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LqGains {
     pub k: [f64; 3],
@@ -46,8 +49,9 @@ pub enum LqError {
 }
 
 /// Continuous-time linearisation (A, B) of the catching-coil subsystem towards `to`, in the
-/// frame s = d z (d = +1 for the upper seat), by central differences of the model's own
-/// state equations. The releasing coil is taken as switched off.
+/// frame s = d z (d = +1 for the upper seat) and flux coordinates [s, v, lambda], by central
+/// differences of the observer's model equations. The releasing coil is taken as switched off.
+/// In flux coordinates the input enters exactly, B = [0, 0, 1].
 pub fn linearise(
     model: &ActuatorParams,
     to: Seat,
@@ -56,38 +60,32 @@ pub fn linearise(
     let d = to.direction();
     let z0 = model.mechanical.half_travel_m;
     let s = z0 - op.gap_m;
+    let flux = flux_of_current(&model.magnet, op.gap_m, op.current_a);
     let volts = model.magnet.resistance_ohm * op.current_a;
-    // Frame state xi = [s, v_s, i]; plant state y = [z, v, iu, il, e].
-    let to_plant = |xi: &Vector3<f64>| -> [f64; 5] {
-        let (iu, il) = match to {
-            Seat::Upper => (xi[2], 0.0),
-            Seat::Lower => (0.0, xi[2]),
+    let f = |xi: &Vector3<f64>| -> Vector3<f64> {
+        let (y, vu, vl) = match to {
+            Seat::Upper => ([d * xi[0], d * xi[1], xi[2], 0.0], volts, 0.0),
+            Seat::Lower => ([d * xi[0], d * xi[1], 0.0, xi[2]], 0.0, volts),
         };
-        [d * xi[0], d * xi[1], iu, il, 0.0]
-    };
-    let f = |xi: &Vector3<f64>, u: f64| -> Vector3<f64> {
-        let input = PlantInput::default().with_voltage(to, u);
-        let dy = derivatives(model, Contact::Free, &to_plant(xi), &input);
-        let di = match to {
+        let dy = flux_derivatives(model, &y, vu, vl).0;
+        let dl = match to {
             Seat::Upper => dy[2],
             Seat::Lower => dy[3],
         };
-        Vector3::new(d * dy[0], d * dy[1], di)
+        Vector3::new(d * dy[0], d * dy[1], dl)
     };
-    let x0 = Vector3::new(s, op.velocity_mps, op.current_a);
-    let steps = [1e-7, 1e-4, 1e-4 * op.current_a.abs().max(1.0)];
+    let x0 = Vector3::new(s, op.velocity_mps, flux);
+    let steps = [1e-7, 1e-4, 1e-5];
     let mut a = Matrix3::zeros();
     for j in 0..3 {
         let mut xp = x0;
         let mut xm = x0;
         xp[j] += steps[j];
         xm[j] -= steps[j];
-        let col = (f(&xp, volts) - f(&xm, volts)) / (2.0 * steps[j]);
+        let col = (f(&xp) - f(&xm)) / (2.0 * steps[j]);
         a.set_column(j, &col);
     }
-    let du = 1.0;
-    let b = (f(&x0, volts + du) - f(&x0, volts - du)) / (2.0 * du);
-    (a, b)
+    (a, Vector3::new(0.0, 0.0, 1.0))
 }
 
 /// Zero-order-hold discretisation by the exponential of the augmented matrix [[A, B], [0, 0]] dt.
@@ -134,10 +132,12 @@ pub fn design(
         });
     }
     let (ad, bd) = discretise(&a, &b, dt);
+    let flux_scale = flux_of_current(&model.magnet, op.gap_m, op.current_a + w.current_a)
+        - flux_of_current(&model.magnet, op.gap_m, op.current_a);
     let q = Matrix3::from_diagonal(&Vector3::new(
         1.0 / (w.position_m * w.position_m),
         1.0 / (w.velocity_mps * w.velocity_mps),
-        1.0 / (w.current_a * w.current_a),
+        1.0 / (flux_scale * flux_scale),
     ));
     let r = 1.0 / (w.voltage_v * w.voltage_v);
     let mut p = q;

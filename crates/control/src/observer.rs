@@ -2,90 +2,229 @@
 //! corrected linearly by the position error (the paper's "virtual sensing" of velocity and
 //! current from a position sensor alone).
 //!
-//! The currents are weakly observable from position (their effect on the motion is small far
-//! from the seats), so they are not corrected: they follow from the model driven by the known
-//! voltages, started from the measured holding current at the release command.
+//! The model runs in flux coordinates: the states are position, velocity and the flux linkage
+//! of each coil, d lambda/dt = V - r i, with the current an algebraic function i(lambda, x).
+//! In current coordinates the motional EMF chi1 dx/dt enters the current equation directly, and
+//! near the seat chi1 is so large that the noise of the velocity estimate becomes hundreds of
+//! volts of spurious EMF; the flux integrates only the known voltage. The fluxes are weakly
+//! observable from position (their force is small far from the seats), so only position and
+//! velocity are corrected.
 
-use camless_physics::{Actuator, ActuatorParams, ActuatorState, Contact, Method, PlantInput};
+use camless_physics::actuator::FRICTION_SMOOTHING_MPS;
+use camless_physics::identify::{blocked_current, blocked_flux_linkage};
+use camless_physics::{ActuatorParams, MagnetParams, Seat};
 use serde::Serialize;
 
-/// Correction gains from the pole placement of the position-velocity error dynamics:
-/// e'' + 2 zeta w e' + w^2 e = 0, i.e. l1 = 2 zeta w, l2 = w^2.
+/// Correction gains by pole placement. The observer also estimates a constant disturbance
+/// acceleration (gas force, and what the model gets wrong: a mass 5 % off already biases a
+/// plain two-state observer's velocity by about 0.15 m/s near the seat); the error dynamics are
+/// then (s + w)^3 = 0: l1 = 3 w, l2 = 3 w^2, l3 = w^3.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ObserverGains {
     /// Bandwidth w of the error dynamics [rad/s].
     pub bandwidth_rad_s: f64,
-    pub damping: f64,
 }
 
 impl Default for ObserverGains {
-    /// 3000 rad/s, critically damped: fast against the 3 ms flight, slow enough that 5 um of
-    /// position noise costs about 0.01 m/s of velocity estimate at 20 kHz.
+    /// 2500 rad/s: fast against the 3 ms flight, slow enough that 5 um of position noise costs
+    /// a few centimetres per second of velocity estimate at 20 kHz.
     fn default() -> Self {
         Self {
-            bandwidth_rad_s: 3000.0,
-            damping: 1.0,
+            bandwidth_rad_s: 2500.0,
         }
     }
+}
+
+/// The observer's state, in the lab frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ObservedState {
+    pub position_m: f64,
+    pub velocity_mps: f64,
+    pub flux_upper_wb: f64,
+    pub flux_lower_wb: f64,
+    pub current_upper_a: f64,
+    pub current_lower_a: f64,
+    /// Estimated disturbance acceleration along +z [m/s^2] (gas force / mass, model error).
+    pub disturbance_mps2: f64,
+}
+
+impl ObservedState {
+    pub fn flux(&self, seat: Seat) -> f64 {
+        match seat {
+            Seat::Upper => self.flux_upper_wb,
+            Seat::Lower => self.flux_lower_wb,
+        }
+    }
+
+    pub fn current(&self, seat: Seat) -> f64 {
+        match seat {
+            Seat::Upper => self.current_upper_a,
+            Seat::Lower => self.current_lower_a,
+        }
+    }
+}
+
+/// Current of a coil with flux linkage `flux` at `gap` (the model's lambda(x, i) inverted).
+#[inline]
+pub fn current_of_flux(mag: &MagnetParams, gap: f64, flux: f64) -> f64 {
+    blocked_current(mag, gap.max(0.0), flux).unwrap_or(0.0)
+}
+
+/// Flux linkage of a coil carrying `current` at `gap`.
+#[inline]
+pub fn flux_of_current(mag: &MagnetParams, gap: f64, current: f64) -> f64 {
+    blocked_flux_linkage(mag, gap.max(0.0), current)
+}
+
+/// Time derivative in flux coordinates [z, v, lambda_u, lambda_l] with voltages (vu, vl).
+#[inline]
+pub fn flux_derivatives(
+    p: &ActuatorParams,
+    y: &[f64; 4],
+    vu: f64,
+    vl: f64,
+) -> ([f64; 4], f64, f64) {
+    let mech = &p.mechanical;
+    let mag = &p.magnet;
+    let z0 = mech.half_travel_m;
+    let (xu, xl) = (z0 - y[0], z0 + y[0]);
+    let iu = current_of_flux(mag, xu, y[2]);
+    let il = current_of_flux(mag, xl, y[3]);
+    let f = mag.force(xu, iu)
+        - mag.force(xl, il)
+        - 2.0 * mech.spring_n_per_m * y[0]
+        - mech.damping_n_s_per_m * y[1]
+        - mech.friction_n * (y[1] / FRICTION_SMOOTHING_MPS).tanh();
+    let r = mag.resistance_ohm;
+    ([y[1], f / mech.mass_kg, vu - r * iu, vl - r * il], iu, il)
 }
 
 /// The observer: the model's state, advanced each sample and corrected.
 #[derive(Debug, Clone)]
 pub struct Observer {
-    plant: Actuator,
+    model: ActuatorParams,
     pub gains: ObserverGains,
+    y: [f64; 4],
+    /// Disturbance acceleration estimate [m/s^2].
+    disturbance: f64,
+    state: ObservedState,
+    /// Integration substeps per sample (RK4).
     substeps: u32,
 }
 
 impl Observer {
-    /// An observer of `model` starting from `state`.
-    pub fn new(model: ActuatorParams, gains: ObserverGains, state: ActuatorState) -> Self {
-        Self {
-            plant: Actuator::new(
-                model,
-                state,
-                Method::DormandPrince {
-                    tolerance: 1e-6,
-                    max_step_s: 50e-6,
-                },
-            ),
+    /// An observer of `model`, resting on `seat` with no current.
+    pub fn new(model: ActuatorParams, gains: ObserverGains, seat: Seat) -> Self {
+        let mut o = Self {
+            model,
             gains,
-            substeps: 1,
-        }
+            y: [0.0; 4],
+            disturbance: 0.0,
+            state: ObservedState::default(),
+            substeps: 5,
+        };
+        o.reset(seat, 0.0, 0.0);
+        o
     }
 
-    /// Restarts from a known state (a seated armature with a measured current).
-    pub fn reset(&mut self, state: ActuatorState) {
-        self.plant.state = state;
+    /// Restarts resting on `seat` with the measured currents of both coils.
+    pub fn reset(&mut self, seat: Seat, current_upper: f64, current_lower: f64) {
+        let z0 = self.model.mechanical.half_travel_m;
+        let z = seat.direction() * z0;
+        let mag = &self.model.magnet;
+        self.y = [
+            z,
+            0.0,
+            flux_of_current(mag, z0 - z, current_upper),
+            flux_of_current(mag, z0 + z, current_lower),
+        ];
+        self.disturbance = 0.0;
+        self.refresh();
     }
 
     /// The estimate.
-    pub fn state(&self) -> &ActuatorState {
-        &self.plant.state
+    pub fn state(&self) -> &ObservedState {
+        &self.state
+    }
+
+    fn refresh(&mut self) {
+        let z0 = self.model.mechanical.half_travel_m;
+        let mag = &self.model.magnet;
+        self.state = ObservedState {
+            position_m: self.y[0],
+            velocity_mps: self.y[1],
+            flux_upper_wb: self.y[2],
+            flux_lower_wb: self.y[3],
+            current_upper_a: current_of_flux(mag, z0 - self.y[0], self.y[2]),
+            current_lower_a: current_of_flux(mag, z0 + self.y[0], self.y[3]),
+            disturbance_mps2: self.disturbance,
+        };
     }
 
     /// One sample: predict over `dt` with the voltages applied during it, then correct with the
-    /// position measured at its end.
+    /// position measured at its end. The seats bound the estimate: an armature pressed onto a
+    /// seat rests there.
     #[inline]
-    pub fn update(&mut self, applied: &PlantInput, measured_position: f64, dt: f64) {
+    pub fn update(
+        &mut self,
+        voltage_upper: f64,
+        voltage_lower: f64,
+        measured_position: f64,
+        dt: f64,
+    ) {
+        let p = self.model;
+        let z0 = p.mechanical.half_travel_m;
+        let h = dt / self.substeps as f64;
+        let dist = self.disturbance;
+        let f = |y: &[f64; 4]| {
+            let mut dy = flux_derivatives(&p, y, voltage_upper, voltage_lower).0;
+            dy[1] += dist;
+            dy
+        };
         for _ in 0..self.substeps {
-            self.plant.advance(dt / self.substeps as f64, applied);
-        }
-        let z0 = self.plant.params.mechanical.half_travel_m;
-        let s = &mut self.plant.state;
-        let e = measured_position - s.position_m;
-        let w = self.gains.bandwidth_rad_s;
-        let l1 = 2.0 * self.gains.damping * w;
-        let l2 = w * w;
-        if let Contact::Seated(seat) = s.contact {
-            // The model rests; the sensor says the armature has clearly left: follow it.
-            if (seat.direction() * e) < -60e-6 {
-                s.contact = Contact::Free;
-            } else {
-                return;
+            let y = self.y;
+            let k1 = f(&y);
+            let y2 = add(&y, &k1, 0.5 * h);
+            let k2 = f(&y2);
+            let y3 = add(&y, &k2, 0.5 * h);
+            let k3 = f(&y3);
+            let y4 = add(&y, &k3, h);
+            let k4 = f(&y4);
+            for j in 0..4 {
+                self.y[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
             }
+            self.bound(z0);
         }
-        s.position_m = (s.position_m + l1 * dt * e).clamp(-z0, z0);
-        s.velocity_mps += l2 * dt * e;
+        let e = measured_position - self.y[0];
+        let w = self.gains.bandwidth_rad_s;
+        // While resting on a seat the model is right by construction (the seat holds it).
+        let resting = self.y[0].abs() >= z0 && e.abs() < 20e-6;
+        if !resting {
+            self.y[0] += 3.0 * w * dt * e;
+            self.y[1] += 3.0 * w * w * dt * e;
+            self.disturbance += w * w * w * dt * e;
+        }
+        self.bound(z0);
+        self.refresh();
     }
+
+    fn bound(&mut self, z0: f64) {
+        if self.y[0] >= z0 {
+            self.y[0] = z0;
+            self.y[1] = self.y[1].min(0.0);
+        } else if self.y[0] <= -z0 {
+            self.y[0] = -z0;
+            self.y[1] = self.y[1].max(0.0);
+        }
+    }
+}
+
+#[inline]
+fn add(y: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
+    [
+        y[0] + h * k[0],
+        y[1] + h * k[1],
+        y[2] + h * k[2],
+        y[3] + h * k[3],
+    ]
 }

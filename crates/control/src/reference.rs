@@ -37,6 +37,8 @@ pub struct ReferenceSample {
     pub current_a: f64,
     /// Catching-coil voltage of the plan [V] (the feedforward).
     pub voltage_v: f64,
+    /// Catching-coil flux linkage, the integral of V - r i [Wb].
+    pub flux_wb: f64,
 }
 
 /// How the reference is planned.
@@ -178,8 +180,9 @@ fn landing_curve(
 /// Result of simulating the plan forward with one coasting flux.
 struct Flight {
     touch: Option<(f64, f64)>,
-    /// (time since motion start, s, v, catch current, catch voltage), every microsecond.
-    trace: Vec<(f64, f64, f64, f64, f64)>,
+    /// (time since the command, s, v, catch current, catch voltage, catch flux), every
+    /// microsecond.
+    trace: Vec<(f64, f64, f64, f64, f64, f64)>,
     release_delay_s: f64,
     /// Where the coast met the landing curve: (gap, speed mismatch forward - curve).
     junction: Option<(f64, f64)>,
@@ -291,6 +294,7 @@ fn fly(
                 d * a.state.velocity_mps,
                 a.state.current(to),
                 vc,
+                flux,
             ));
         }
         if let Some(t0) = t0 {
@@ -362,6 +366,7 @@ impl Reference {
                 velocity_mps: p.2,
                 current_a: p.3,
                 voltage_v: p.4,
+                flux_wb: p.5,
             };
         }
         let contact_index =
@@ -391,6 +396,32 @@ impl Reference {
     #[inline]
     pub fn index(&self, tau: f64) -> usize {
         ((tau / self.dt_s).round().max(0.0) as usize).min(self.len - 1)
+    }
+
+    /// The reference where it passes position `s` on its way to the seat (interpolated between
+    /// samples): indexing by position rather than time makes the feedback indifferent to a
+    /// plant that runs a little faster or slower than the model.
+    #[inline]
+    pub fn at_position(&self, s: f64) -> ReferenceSample {
+        let flight = &self.samples[..=self.contact_index.min(self.len - 1)];
+        // First sample at or beyond s (positions rise monotonically until the touch).
+        let k = flight.partition_point(|r| r.position_m < s);
+        if k == 0 {
+            return flight[0];
+        }
+        if k >= flight.len() {
+            return flight[flight.len() - 1];
+        }
+        let (a, b) = (flight[k - 1], flight[k]);
+        let w = ((s - a.position_m) / (b.position_m - a.position_m).max(1e-15)).clamp(0.0, 1.0);
+        let lerp = |x: f64, y: f64| x + w * (y - x);
+        ReferenceSample {
+            position_m: s,
+            velocity_mps: lerp(a.velocity_mps, b.velocity_mps),
+            current_a: lerp(a.current_a, b.current_a),
+            voltage_v: lerp(a.voltage_v, b.voltage_v),
+            flux_wb: lerp(a.flux_wb, b.flux_wb),
+        }
     }
 
     pub fn samples(&self) -> &[ReferenceSample] {

@@ -6,7 +6,7 @@ use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
 use crate::reference::{Reference, ReferenceError, ReferencePlan};
 use crate::{CoilCommand, Measurement, Seat};
-use camless_physics::{ActuatorParams, ActuatorState, PlantInput};
+use camless_physics::ActuatorParams;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -41,6 +41,10 @@ pub struct LqSettings {
     pub near: LqWeights,
     /// Catching-coil gap below which the near gains apply [m].
     pub switch_gap_m: f64,
+    /// Travel from the released seat after which the reference is looked up by position [m].
+    pub position_indexed_after_m: f64,
+    /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
+    pub capture_velocity_mps: f64,
     pub observer: ObserverGains,
     /// Learn the feedforward from cycle to cycle.
     pub learning: bool,
@@ -63,6 +67,8 @@ impl Default for LqSettings {
                 voltage_v: 100.0,
             },
             switch_gap_m: 0.5e-3,
+            position_indexed_after_m: 1.0e-3,
+            capture_velocity_mps: 0.05,
             observer: ObserverGains::default(),
             learning: false,
         }
@@ -215,6 +221,14 @@ pub struct ControllerConfig {
     pub landing_samples: u32,
     /// A flight that has not landed this long after motion start has failed [s].
     pub flight_timeout_s: f64,
+    /// While holding, an armature measured this far off its seat for `landing_samples`
+    /// consecutive samples has been lost: the controller goes to recovery [m].
+    pub lost_distance_m: f64,
+    /// Current of the catching coil right after the landing [A]: a just-landed armature may
+    /// rebound a few micrometres, where the holding current no longer out-pulls the springs.
+    pub landing_current_a: f64,
+    /// How long the landing current is kept before dropping to the holding current [s].
+    pub landing_s: f64,
 }
 
 impl ControllerConfig {
@@ -227,6 +241,9 @@ impl ControllerConfig {
             landing_window_m: 40e-6,
             landing_samples: 4,
             flight_timeout_s: 10e-3,
+            lost_distance_m: 0.2e-3,
+            landing_current_a: 1.0,
+            landing_s: 1.5e-3,
         }
     }
 }
@@ -242,6 +259,9 @@ pub enum Phase {
     /// estimated instant the armature left (open loop) or the release command (LQ, whose
     /// reference starts at the command).
     Flight { to: Seat, motion_start_s: f64 },
+    /// Touched down on `seat`: the catching coil at the landing current until the armature
+    /// has settled, then holding.
+    Landing { seat: Seat, since_s: f64 },
     /// The flight did not land: holding the coil of `to` at full current to recapture.
     Recovering { to: Seat, since_s: f64 },
 }
@@ -296,6 +316,7 @@ pub struct ValveController {
     motion_seen: bool,
     pending_release_s: Option<f64>,
     landing_count: u32,
+    lost_count: u32,
     log: TransitionLog,
     finished: Option<TransitionLog>,
 }
@@ -341,7 +362,7 @@ impl ValveController {
             config,
             model,
             design,
-            observer: Observer::new(model, gains, ActuatorState::seated(&model, seat)),
+            observer: Observer::new(model, gains, seat),
             last_command: CoilCommand::default(),
             estimate: None,
             reference: None,
@@ -351,6 +372,7 @@ impl ValveController {
             motion_seen: false,
             pending_release_s: None,
             landing_count: 0,
+            lost_count: 0,
             log: TransitionLog::default(),
             finished: None,
         }
@@ -381,12 +403,11 @@ impl ValveController {
     pub fn step(&mut self, m: &Measurement) -> CoilCommand {
         let dt = self.dt();
         if self.design.is_some() && !matches!(self.phase, Phase::Holding { .. }) {
-            let applied = PlantInput {
-                voltage_upper_v: self.last_command.voltage_upper_v,
-                voltage_lower_v: self.last_command.voltage_lower_v,
-                gas_force_n: 0.0,
-            };
-            self.observer.update(&applied, m.position_m, dt);
+            let (vu, vl) = (
+                self.last_command.voltage_upper_v,
+                self.last_command.voltage_lower_v,
+            );
+            self.observer.update(vu, vl, m.position_m, dt);
         }
         let cmd = self.control(m);
         self.last_command = cmd;
@@ -407,11 +428,8 @@ impl ValveController {
                             command_s: m.time_s,
                         };
                         self.pulse_active = true;
-                        self.observer.reset(ActuatorState::held(
-                            &self.model,
-                            seat,
-                            m.current(seat),
-                        ));
+                        self.observer
+                            .reset(seat, m.current_upper_a, m.current_lower_a);
                         self.log = TransitionLog {
                             command_s: m.time_s,
                             ..TransitionLog::default()
@@ -428,6 +446,18 @@ impl ValveController {
                         }
                         return self.control(m);
                     }
+                }
+                if self.armature_lost(seat, m.position_m) {
+                    // The seat did not hold: catch the armature again with a strong magnet.
+                    if let Some(log) = self.finished.as_mut() {
+                        log.failed = true;
+                    }
+                    self.phase = Phase::Recovering {
+                        to: seat,
+                        since_s: m.time_s,
+                    };
+                    self.current_loop.reset();
+                    return self.control(m);
                 }
                 let v = self
                     .current_loop
@@ -471,24 +501,26 @@ impl ValveController {
                     self.log.motion_start_s =
                         m.time_s - self.time_to_travel(to, self.config.motion_threshold_m);
                 }
-                let gap = z0 - to.direction() * m.position_m;
-                if gap < self.config.landing_window_m {
+                // Landed: for an observer-based flight, the estimate rests on the seat (its model
+                // touched and the sensor agrees); otherwise the measured position is at the seat.
+                let gap = if self.design.is_some() {
+                    z0 - to.direction() * self.observer.state().position_m
+                } else {
+                    z0 - to.direction() * m.position_m
+                };
+                let window = if self.design.is_some() {
+                    self.config.landing_window_m * 0.25
+                } else {
+                    self.config.landing_window_m
+                };
+                if gap < window {
                     self.landing_count += 1;
                 } else {
                     self.landing_count = 0;
                 }
-                // An LQ flight follows its reference through the planned touch (the boost that
-                // makes the seat hold is part of it) before handing over to the holding loop.
-                let planned_touch_passed = match (&self.design, self.config.kind) {
-                    (Some(design), ControllerKind::Lq(_)) => {
-                        let r = &design.direction(to).reference;
-                        tau >= r.contact_index as f64 * r.dt_s + 0.5e-3
-                    }
-                    _ => true,
-                };
-                if self.landing_count >= self.config.landing_samples && planned_touch_passed {
+                if self.landing_count >= self.config.landing_samples {
                     self.log.landed_s = Some(m.time_s);
-                    self.finish(to);
+                    self.finish(to, m.time_s);
                     return self.control(m);
                 }
                 if tau > self.config.flight_timeout_s {
@@ -515,10 +547,29 @@ impl ValveController {
                     .with(from, release_v)
                     .with(to, catch_v)
             }
+            Phase::Landing { seat, since_s } => {
+                if self.armature_lost(seat, m.position_m) {
+                    self.log.failed = true;
+                    self.phase = Phase::Recovering {
+                        to: seat,
+                        since_s: m.time_s,
+                    };
+                    return self.control(m);
+                }
+                if m.time_s - since_s >= self.config.landing_s {
+                    self.phase = Phase::Holding { seat };
+                    self.finished = Some(self.log);
+                    return self.control(m);
+                }
+                let v = self
+                    .current_loop
+                    .step(self.config.landing_current_a, m.current(seat), dt);
+                CoilCommand::default().with(seat, v)
+            }
             Phase::Recovering { to, since_s } => {
                 let gap = z0 - to.direction() * m.position_m;
                 if gap < self.config.landing_window_m && m.time_s - since_s > 2e-3 {
-                    self.finish(to);
+                    self.finish(to, m.time_s);
                     return self.control(m);
                 }
                 // Full voltage until the current is well above holding, then hold there: a
@@ -537,35 +588,76 @@ impl ValveController {
             return 0.0;
         };
         let dir = design.direction(to);
-        let r = dir.reference.at(tau);
         let d = to.direction();
         let z0 = self.model.mechanical.half_travel_m;
         let est = self.observer.state();
         let s_hat = d * est.position_m;
+        // Far from the seat the plan runs on time from the command (the flux must be built on
+        // schedule whatever the armature does); near the seat the reference is looked up where
+        // the armature is, not where the clock says, so a plant a little faster or slower than
+        // the model lands on the same flux-versus-gap curve.
         let v_hat = d * est.velocity_mps;
         let i_hat = est.current(to);
-        let gains = if z0 - s_hat < settings.switch_gap_m {
-            &dir.near
+        let gap_hat = z0 - s_hat;
+        let near = gap_hat < settings.switch_gap_m;
+        let travelled = s_hat + z0;
+        let gains = if near { &dir.near } else { &dir.far };
+        let u = if self.motion_seen && travelled > settings.position_indexed_after_m {
+            // Position-indexed: the reference is where the armature is, not where the clock
+            // says, so a plant faster or slower than the model meets the same flux-versus-gap
+            // curve. The flux schedule then runs at the armature's pace: dlambda/dt =
+            // (dlambda_ref/ds) v, and the position error is zero by construction.
+            let r = dir.reference.at_position(s_hat);
+            let ds = 20e-6;
+            let dl_ds = (dir.reference.at_position(s_hat + ds).flux_wb
+                - dir.reference.at_position(s_hat - ds).flux_wb)
+                / (2.0 * ds);
+            let ff = self.model.magnet.resistance_ohm * i_hat + dl_ds * v_hat.max(0.0);
+            let e_v = v_hat - r.velocity_mps;
+            let e_l = est.flux(to) - r.flux_wb;
+            self.reference = Some(StateEstimate {
+                position_m: d * r.position_m,
+                velocity_mps: d * r.velocity_mps,
+                current_a: r.current_a,
+            });
+            let u = ff - (gains.k[1] * e_v + gains.k[2] * e_l);
+            if near && v_hat < settings.capture_velocity_mps {
+                // Stalling short of the seat: the magnet out-pulls the springs this close, so
+                // the full supply brings the armature in at a low speed instead of losing it.
+                self.model.driver.supply_v
+            } else {
+                u
+            }
         } else {
-            &dir.far
+            let r = *dir.reference.at(tau);
+            let e = [
+                s_hat - r.position_m,
+                v_hat - r.velocity_mps,
+                est.flux(to) - r.flux_wb,
+            ];
+            self.reference = Some(StateEstimate {
+                position_m: d * r.position_m,
+                velocity_mps: d * r.velocity_mps,
+                current_a: r.current_a,
+            });
+            r.voltage_v - (gains.k[0] * e[0] + gains.k[1] * e[1] + gains.k[2] * e[2])
         };
-        let e = [
-            s_hat - r.position_m,
-            v_hat - r.velocity_mps,
-            i_hat - r.current_a,
-        ];
-        let u = r.voltage_v - (gains.k[0] * e[0] + gains.k[1] * e[1] + gains.k[2] * e[2]);
         self.estimate = Some(StateEstimate {
             position_m: est.position_m,
             velocity_mps: est.velocity_mps,
             current_a: i_hat,
         });
-        self.reference = Some(StateEstimate {
-            position_m: d * r.position_m,
-            velocity_mps: d * r.velocity_mps,
-            current_a: r.current_a,
-        });
         u.clamp(-self.model.driver.supply_v, self.model.driver.supply_v)
+    }
+
+    /// The observer's full state (fluxes included), for diagnostics and plots.
+    pub fn observed(&self) -> &crate::observer::ObservedState {
+        self.observer.state()
+    }
+
+    /// The planned reference towards `to`, if this controller has one.
+    pub fn planned_reference(&self, to: Seat) -> Option<&Reference> {
+        self.design.as_ref().map(|d| &d.direction(to).reference)
     }
 
     /// The observer's estimate of the state during the last flight sample, if this controller
@@ -584,13 +676,34 @@ impl ValveController {
         None
     }
 
-    fn finish(&mut self, seat: Seat) {
-        self.phase = Phase::Holding { seat };
+    /// Counts the samples the armature is measured off `seat` by more than the lost distance;
+    /// true (and the count restarts) once they reach `landing_samples` in a row.
+    fn armature_lost(&mut self, seat: Seat, position_m: f64) -> bool {
+        let off_seat = self.model.mechanical.half_travel_m - seat.direction() * position_m;
+        if off_seat > self.config.lost_distance_m {
+            self.lost_count += 1;
+        } else {
+            self.lost_count = 0;
+        }
+        let lost = self.lost_count >= self.config.landing_samples;
+        if lost {
+            self.lost_count = 0;
+        }
+        lost
+    }
+
+    /// Touchdown on `seat` at `now_s`: on to the landing phase (the log is finished when the
+    /// landing has settled into holding).
+    fn finish(&mut self, seat: Seat, now_s: f64) {
+        self.phase = Phase::Landing {
+            seat,
+            since_s: now_s,
+        };
         self.estimate = None;
         self.reference = None;
         self.current_loop.reset();
         self.pulse_active = false;
-        self.finished = Some(self.log);
+        self.lost_count = 0;
     }
 
     /// Time for the armature, from leaving its seat, to travel `d` towards `to`: from the

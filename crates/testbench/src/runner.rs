@@ -1,0 +1,725 @@
+//! The closed loop of one valve: a spread plant, its driver and sensors, and a
+//! [`ValveController`], stepped at the controller's sample rate with the computation delay;
+//! each transition measured from the plant's true seat events.
+
+use crate::scenario::{Scenario, ScenarioError};
+use crate::seeds::{self, Stream};
+use camless_control::valve::{DesignError, LqDesign};
+use camless_control::{
+    CoilCommand, ControllerConfig, ControllerKind, Measurement, OpenLoopCatch, Phase,
+    StateEstimate, ValveController,
+};
+use camless_physics::{
+    ActuatorParams, ActuatorState, CoilDriver, Contact, Method, PlantInput, Seat, SeatEvent, Sensor,
+};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::ops::Range;
+use std::sync::Arc;
+
+/// Actions closer in time than this are one instant [s] (periods are tens of microseconds; the
+/// sums of step lengths drift by far less).
+const SAME_INSTANT_S: f64 = 1e-10;
+/// The plant is advanced in pieces of at most this length [s]: bounce and peak current are
+/// checked, a gas profile re-evaluated and a trace sampled at every piece. A multiple of the
+/// RK4 step and the Dormand-Prince cap, so it does not change the integration.
+pub const MONITOR_STEP_S: f64 = 10e-6;
+/// How long to wait after a transition window for the controller to hold on a seat again [s].
+const SETTLE_LIMIT_S: f64 = 50e-3;
+/// The recorded trace starts this long before the command [s].
+const TRACE_BEFORE_S: f64 = 0.5e-3;
+
+/// The integrator of the runner: Dormand-Prince at 1e-9 relative error, steps up to 10 us. Over
+/// 20 runs it is within 1e-5 m/s and 1e-5 ms of RK4 at 0.1 us, as close as RK4 at 1 us, and
+/// 3.5 times faster (docs/scenarios.md).
+pub const DEFAULT_METHOD: Method = Method::DormandPrince {
+    tolerance: 1e-9,
+    max_step_s: 10e-6,
+};
+
+/// Which controller drives the valve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ControllerChoice {
+    /// The paper's one-step catching voltage (tau1, tau2, duty).
+    OpenLoop(OpenLoopCatch),
+    /// Two-stage LQ feedback with the nonlinear observer.
+    Lq,
+    /// LQ with cycle-to-cycle learning feedforward.
+    LqLearn,
+}
+
+impl ControllerChoice {
+    /// The name on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ControllerChoice::OpenLoop(_) => "open-loop",
+            ControllerChoice::Lq => "lq",
+            ControllerChoice::LqLearn => "lq-learn",
+        }
+    }
+
+    /// Whether the controller learns from cycle to cycle (and so gets warm-up cycles).
+    pub fn learns(&self) -> bool {
+        matches!(self, ControllerChoice::LqLearn)
+    }
+
+    /// The controller's configuration.
+    pub fn config(&self) -> ControllerConfig {
+        ControllerConfig::new(match *self {
+            ControllerChoice::OpenLoop(ol) => ControllerKind::OpenLoop(ol),
+            ControllerChoice::Lq => ControllerKind::lq(),
+            ControllerChoice::LqLearn => ControllerKind::lq_learn(),
+        })
+    }
+}
+
+/// A controller prepared for a scenario: its configuration and, for LQ, the design (references
+/// and gains) for the scenario's model, made once and shared by every run, since the
+/// controller's belief does not change from run to run.
+#[derive(Debug, Clone)]
+pub struct Testbench<'a> {
+    pub scenario: &'a Scenario,
+    pub controller: ControllerChoice,
+    pub config: ControllerConfig,
+    design: Option<Arc<LqDesign>>,
+}
+
+impl<'a> Testbench<'a> {
+    pub fn new(scenario: &'a Scenario, controller: ControllerChoice) -> Result<Self, RunError> {
+        let config = controller.config();
+        let design = match config.kind {
+            ControllerKind::Lq(settings) => Some(Arc::new(LqDesign::new(
+                &scenario.model,
+                settings,
+                config.sample_hz,
+            )?)),
+            _ => None,
+        };
+        Ok(Self {
+            scenario,
+            controller,
+            config,
+            design,
+        })
+    }
+
+    /// A controller of this kind holding on `seat`.
+    fn controller_on(&self, seat: Seat) -> Result<ValveController, RunError> {
+        Ok(match &self.design {
+            Some(d) => {
+                ValveController::with_design(self.config, self.scenario.model, seat, d.clone())
+            }
+            None => ValveController::new(self.config, self.scenario.model, seat)?,
+        })
+    }
+
+    /// Run `run`'s valve in closed loop, held on `start`.
+    pub fn session(&self, run: u64, method: Method, start: Seat) -> Result<Session<'a>, RunError> {
+        Session::new(self, run, method, start)
+    }
+
+    /// Warm-up cycles a run gets under `options`.
+    pub fn warmup_cycles(&self, options: &RunOptions) -> u32 {
+        warmup_cycles(self.scenario, &self.controller, options)
+    }
+
+    /// Run `run`: warm-up cycles, then the measured transition.
+    pub fn run(&self, run: u64, options: &RunOptions) -> Result<RunResult, RunError> {
+        run_inner(self, run, options, None)
+    }
+
+    /// [`Self::run`] with the trace of the measured transition.
+    pub fn run_traced(
+        &self,
+        run: u64,
+        options: &RunOptions,
+    ) -> Result<(RunResult, TransitionTrace), RunError> {
+        let mut trace = TransitionTrace::default();
+        let result = run_inner(self, run, options, Some(&mut trace))?;
+        Ok((result, trace))
+    }
+
+    /// The runs `runs` in parallel (rayon's current pool), results in run order: the same
+    /// output for any number of threads. The first error in run order, if any.
+    pub fn run_many(
+        &self,
+        runs: Range<u64>,
+        options: &RunOptions,
+    ) -> Result<Vec<RunResult>, RunError> {
+        let results: Vec<Result<RunResult, RunError>> =
+            runs.into_par_iter().map(|k| self.run(k, options)).collect();
+        results.into_iter().collect()
+    }
+}
+
+/// Which way the measured transition goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Direction {
+    /// Upper (closed) seat to lower (open), against the gas force.
+    Opening,
+    /// Lower seat to upper.
+    Closing,
+}
+
+impl Direction {
+    /// The seat the transition leaves.
+    pub fn from_seat(self) -> Seat {
+        match self {
+            Direction::Opening => Seat::Upper,
+            Direction::Closing => Seat::Lower,
+        }
+    }
+
+    /// The transition leaving `seat`.
+    pub fn leaving(seat: Seat) -> Self {
+        match seat {
+            Seat::Upper => Direction::Opening,
+            Seat::Lower => Direction::Closing,
+        }
+    }
+}
+
+/// Settings of a run that are not the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunOptions {
+    pub direction: Direction,
+    /// Warm-up cycles before the measured transition; `None`: the scenario's
+    /// `learning_cycles` for a learning controller, 0 for the others.
+    pub warmup_cycles: Option<u32>,
+    pub method: Method,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            direction: Direction::Opening,
+            warmup_cycles: None,
+            method: DEFAULT_METHOD,
+        }
+    }
+}
+
+/// Why a run could not be made (a failed transition is a result, not an error).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The controller could not be designed for the scenario's model.
+    #[error("designing the controller for the scenario's model: {0}")]
+    Design(#[from] DesignError),
+}
+
+/// How a transition failed; several can hold at once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Failures {
+    /// The armature was not resting on the start seat at the command.
+    pub not_held: bool,
+    /// The target seat was not touched within the window, or the armature does not rest on it
+    /// at the end of the window.
+    pub no_catch: bool,
+    /// After the first touch the armature got farther from the seat than `bounce_mm`.
+    pub bounce: bool,
+    /// The first touch came after `deadline_ms`.
+    pub late: bool,
+}
+
+impl Failures {
+    pub fn any(&self) -> bool {
+        self.not_held || self.no_catch || self.bounce || self.late
+    }
+
+    /// The kinds that hold, joined by '+', or "none".
+    pub fn describe(&self) -> String {
+        let kinds: Vec<&str> = [
+            (self.not_held, "not_held"),
+            (self.no_catch, "no_catch"),
+            (self.bounce, "bounce"),
+            (self.late, "late"),
+        ]
+        .iter()
+        .filter(|k| k.0)
+        .map(|k| k.1)
+        .collect();
+        if kinds.is_empty() {
+            "none".to_string()
+        } else {
+            kinds.join("+")
+        }
+    }
+}
+
+/// What one transition achieved, measured on the true plant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TransitionOutcome {
+    pub direction: Direction,
+    /// Simulated time of the command [s].
+    pub command_s: f64,
+    /// Command to the plant's departure from the start seat [ms].
+    pub release_delay_ms: Option<f64>,
+    /// Departure to the first touch of the target seat [ms].
+    pub transition_ms: Option<f64>,
+    /// Speed towards the target seat at its first touch [m/s].
+    pub contact_velocity_mps: Option<f64>,
+    /// Net electrical energy from the supply into both coils over the window [J].
+    pub energy_j: f64,
+    /// Highest coil current (either coil) over the window [A].
+    pub peak_current_a: f64,
+    /// Farthest from the target seat after the first touch [mm].
+    pub max_rebound_mm: Option<f64>,
+    pub failures: Failures,
+    /// The controller's weighted learning error after this transition [m], if it learns.
+    pub error_norm_m: Option<f64>,
+}
+
+/// One run: the measured transition after the warm-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RunResult {
+    pub run: u64,
+    pub warmup_transitions: u32,
+    pub warmup_failures: u32,
+    #[serde(flatten)]
+    pub outcome: TransitionOutcome,
+    /// The true plant of this run (after the spread).
+    #[serde(skip)]
+    pub plant: ActuatorParams,
+}
+
+/// One recorded instant of the closed loop; voltages are what the coils get from this instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TraceSample {
+    pub time_s: f64,
+    pub position_m: f64,
+    pub velocity_mps: f64,
+    pub current_upper_a: f64,
+    pub current_lower_a: f64,
+    /// The position the controller last read [m].
+    pub measured_position_m: f64,
+    pub voltage_upper_v: f64,
+    pub voltage_lower_v: f64,
+    pub gas_force_n: f64,
+    pub estimate: Option<StateEstimate>,
+    pub reference: Option<StateEstimate>,
+}
+
+/// The trace of one transition, from shortly before the command to the end of its window.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TransitionTrace {
+    pub command_s: f64,
+    pub samples: Vec<TraceSample>,
+}
+
+/// What is watched during a transition window.
+#[derive(Debug, Clone, Copy)]
+struct Monitor {
+    from: Seat,
+    to: Seat,
+    depart_s: Option<f64>,
+    touch: Option<(f64, f64)>,
+    max_rebound_m: f64,
+    peak_current_a: f64,
+}
+
+/// One valve in its world: plant, driver, sensors, controller, and the clock that ties them.
+/// Transitions follow each other on the same plant and controller (learning carries over).
+#[derive(Debug, Clone)]
+pub struct Session<'a> {
+    scenario: &'a Scenario,
+    run: u64,
+    plant: camless_physics::Actuator,
+    driver: CoilDriver,
+    ctrl: ValveController,
+    position: Sensor,
+    current_upper: Sensor,
+    current_lower: Sensor,
+    tick_s: f64,
+    next_tick: u64,
+    position_period_s: f64,
+    next_position: u64,
+    current_period_s: f64,
+    next_current: u64,
+    delay_s: f64,
+    held: Measurement,
+    pending: VecDeque<(f64, CoilCommand)>,
+    active: CoilCommand,
+    gas_on: bool,
+    seat: Seat,
+}
+
+impl<'a> Session<'a> {
+    /// Run `run` of `scenario`: its spread plant held on `start` at the controller's holding
+    /// current, sensors seeded for the run, the controller holding too.
+    pub fn new(
+        bench: &Testbench<'a>,
+        run: u64,
+        method: Method,
+        start: Seat,
+    ) -> Result<Self, RunError> {
+        let scenario = bench.scenario;
+        let config = bench.config;
+        let plant_params = scenario.plant_for_run(run)?;
+        let state = ActuatorState::held(&plant_params, start, config.holding_current_a);
+        let plant = camless_physics::Actuator::new(plant_params, state, method);
+        let driver = CoilDriver::new(plant_params.driver, scenario.drive);
+        let sensor = |p, stream| Sensor::new(p, seeds::seed(scenario.seed, run, stream));
+        let tick_s = 1.0 / config.sample_hz;
+        let delay_s = scenario.control_delay_us * 1e-6;
+        // Commands in flight at once: one per tick within the delay.
+        let capacity = (delay_s / tick_s).ceil() as usize + 2;
+        Ok(Self {
+            scenario,
+            run,
+            plant,
+            driver,
+            ctrl: bench.controller_on(start)?,
+            position: sensor(scenario.sensors.position, Stream::Position),
+            current_upper: sensor(scenario.sensors.current, Stream::CurrentUpper),
+            current_lower: sensor(scenario.sensors.current, Stream::CurrentLower),
+            tick_s,
+            next_tick: 0,
+            position_period_s: scenario.sensors.position.period_s(),
+            next_position: 0,
+            current_period_s: scenario.sensors.current.period_s(),
+            next_current: 0,
+            delay_s,
+            held: Measurement::default(),
+            pending: VecDeque::with_capacity(capacity),
+            active: CoilCommand::default(),
+            gas_on: false,
+            seat: start,
+        })
+    }
+
+    pub fn run_index(&self) -> u64 {
+        self.run
+    }
+
+    /// The controller (for its learning status, estimates, phase).
+    pub fn controller(&self) -> &ValveController {
+        &self.ctrl
+    }
+
+    /// The true plant parameters of this run.
+    pub fn plant_params(&self) -> &ActuatorParams {
+        &self.plant.params
+    }
+
+    /// The plant state now.
+    pub fn plant_state(&self) -> &ActuatorState {
+        &self.plant.state
+    }
+
+    /// The seat the valve rests on (or was last sent to).
+    pub fn seat(&self) -> Seat {
+        self.seat
+    }
+
+    /// Holds on the current seat for the scenario's hold time, commands a transition to the
+    /// other seat and measures it over the window. A transition that follows a failed one first
+    /// waits (up to 50 ms) for the controller to hold on a seat again, and starts from there.
+    /// With `trace`, records from 0.5 ms before the command to the window end.
+    pub fn transition(&mut self, trace: Option<&mut TransitionTrace>) -> TransitionOutcome {
+        self.settle();
+        let setup = self.scenario.transition;
+        let from = self.seat;
+        let to = from.opposite();
+        let direction = Direction::leaving(from);
+        let hold_end = self.plant.state.time_s + setup.hold_before_ms * 1e-3;
+        let k_cmd = (hold_end / self.tick_s - 1e-9)
+            .ceil()
+            .max(self.next_tick as f64) as u64;
+        let command_s = k_cmd as f64 * self.tick_s;
+        let mut trace = trace;
+        if let Some(t) = trace.as_deref_mut() {
+            t.command_s = command_s;
+            t.samples.clear();
+            let n = (TRACE_BEFORE_S + setup.window_ms * 1e-3) / MONITOR_STEP_S;
+            t.samples.reserve(n as usize + 16);
+        }
+        let trace_from = command_s - TRACE_BEFORE_S;
+        if trace_from > self.plant.state.time_s {
+            self.advance_until(trace_from, None, None);
+        }
+        self.advance_until(command_s, None, trace.as_deref_mut());
+        let not_held = self.plant.state.contact != Contact::Seated(from);
+        self.ctrl.request_transition(command_s);
+        let energy0 = self.plant.state.energy_j;
+        self.gas_on = direction == Direction::Opening;
+        let mut monitor = Monitor {
+            from,
+            to,
+            depart_s: None,
+            touch: None,
+            max_rebound_m: 0.0,
+            peak_current_a: 0.0,
+        };
+        let window_end = command_s + setup.window_ms * 1e-3;
+        self.advance_until(window_end, Some(&mut monitor), trace.as_deref_mut());
+        if let Some(t) = trace {
+            t.samples.push(self.sample());
+        }
+        self.gas_on = false;
+        let resting = self.plant.state.contact == Contact::Seated(to);
+        let energy_j = self.plant.state.energy_j - energy0;
+        let touched = monitor.touch;
+        let failures = Failures {
+            not_held,
+            no_catch: touched.is_none() || !resting,
+            bounce: touched.is_some() && monitor.max_rebound_m > setup.bounce_mm * 1e-3,
+            late: touched.is_some_and(|(t, _)| t - command_s > setup.deadline_ms * 1e-3),
+        };
+        self.seat = to;
+        let _ = self.ctrl.take_transition_log();
+        TransitionOutcome {
+            direction,
+            command_s,
+            release_delay_ms: monitor.depart_s.map(|t| (t - command_s) * 1e3),
+            transition_ms: match (monitor.depart_s, touched) {
+                (Some(d), Some((t, _))) => Some((t - d) * 1e3),
+                _ => None,
+            },
+            contact_velocity_mps: touched.map(|(_, v)| v),
+            energy_j,
+            peak_current_a: monitor.peak_current_a,
+            max_rebound_mm: touched.map(|_| monitor.max_rebound_m * 1e3),
+            failures,
+            error_norm_m: self.ctrl.learning().map(|l| l.last_error_norm_m),
+        }
+    }
+
+    /// Runs on until the controller holds on a seat with the armature resting on it (or the
+    /// limit passes), and takes that seat as the valve's. Nothing to do after a good landing.
+    fn settle(&mut self) {
+        let target = self.seat;
+        let limit = self.plant.state.time_s + SETTLE_LIMIT_S;
+        loop {
+            if let Phase::Holding { seat } = self.ctrl.phase() {
+                if self.plant.state.contact == Contact::Seated(seat) {
+                    self.seat = seat;
+                    return;
+                }
+            }
+            if self.plant.state.time_s >= limit {
+                self.seat = match self.plant.state.contact {
+                    Contact::Seated(s) => s,
+                    Contact::Free => target,
+                };
+                return;
+            }
+            let t = self.plant.state.time_s + 1e-3;
+            self.advance_until(t, None, None);
+        }
+    }
+
+    /// The recorded instant now.
+    fn sample(&self) -> TraceSample {
+        let s = &self.plant.state;
+        let u = self.input();
+        TraceSample {
+            time_s: s.time_s,
+            position_m: s.position_m,
+            velocity_mps: s.velocity_mps,
+            current_upper_a: s.current_upper_a,
+            current_lower_a: s.current_lower_a,
+            measured_position_m: self.held.position_m,
+            voltage_upper_v: self.driver.clip(u.voltage_upper_v),
+            voltage_lower_v: self.driver.clip(u.voltage_lower_v),
+            gas_force_n: u.gas_force_n,
+            estimate: self.ctrl.estimate(),
+            reference: self.ctrl.reference(),
+        }
+    }
+
+    /// What acts on the plant from now: the applied command and the gas force here.
+    fn input(&self) -> PlantInput {
+        let z0 = self.plant.params.mechanical.half_travel_m;
+        let gas_force_n = if self.gas_on {
+            self.scenario.gas.at(z0 - self.plant.state.position_m)
+        } else {
+            0.0
+        };
+        PlantInput {
+            voltage_upper_v: self.active.voltage_upper_v,
+            voltage_lower_v: self.active.voltage_lower_v,
+            gas_force_n,
+        }
+    }
+
+    /// Carries out every sensor sample, command application and controller tick due at the
+    /// plant's time, in that order: a command with zero delay acts at its own sample.
+    fn due_actions(&mut self) {
+        let now = self.plant.state.time_s + SAME_INSTANT_S;
+        let s = self.plant.state;
+        while self.next_position as f64 * self.position_period_s <= now {
+            self.held.position_m = self.position.measure(s.position_m);
+            self.next_position += 1;
+        }
+        while self.next_current as f64 * self.current_period_s <= now {
+            self.held.current_upper_a = self.current_upper.measure(s.current_upper_a);
+            self.held.current_lower_a = self.current_lower.measure(s.current_lower_a);
+            self.next_current += 1;
+        }
+        self.apply_due(now);
+        while self.next_tick as f64 * self.tick_s <= now {
+            let t = self.next_tick as f64 * self.tick_s;
+            self.held.time_s = t;
+            let cmd = self.ctrl.step(&self.held);
+            self.pending.push_back((t + self.delay_s, cmd));
+            self.next_tick += 1;
+        }
+        self.apply_due(now);
+    }
+
+    fn apply_due(&mut self, now: f64) {
+        while let Some(&(at, cmd)) = self.pending.front() {
+            if at > now {
+                break;
+            }
+            self.active = cmd;
+            self.pending.pop_front();
+        }
+    }
+
+    /// The next instant something happens (a sample, a tick, a command reaching the coil), the
+    /// monitoring step, or `t_end`.
+    fn next_instant(&self, t_end: f64) -> f64 {
+        let now = self.plant.state.time_s;
+        let mut next = t_end.min(now + MONITOR_STEP_S);
+        next = next.min(self.next_tick as f64 * self.tick_s);
+        next = next.min(self.next_position as f64 * self.position_period_s);
+        next = next.min(self.next_current as f64 * self.current_period_s);
+        if let Some(&(at, _)) = self.pending.front() {
+            next = next.min(at);
+        }
+        next
+    }
+
+    /// Advances the closed loop to `t_end`; what is due at `t_end` itself is left to the next
+    /// call. No allocation unless a trace is recorded.
+    fn advance_until(
+        &mut self,
+        t_end: f64,
+        mut monitor: Option<&mut Monitor>,
+        mut trace: Option<&mut TransitionTrace>,
+    ) {
+        while t_end - self.plant.state.time_s > SAME_INSTANT_S {
+            self.due_actions();
+            if let Some(t) = trace.as_deref_mut() {
+                t.samples.push(self.sample());
+            }
+            let now = self.plant.state.time_s;
+            let next = self.next_instant(t_end);
+            let input = self.input();
+            let events = self.driver.drive(&mut self.plant, next - now, &input);
+            let Some(m) = monitor.as_deref_mut() else {
+                continue;
+            };
+            for e in events.iter() {
+                match *e {
+                    SeatEvent::Depart { time_s, seat, .. }
+                        if seat == m.from && m.depart_s.is_none() =>
+                    {
+                        m.depart_s = Some(time_s);
+                    }
+                    SeatEvent::Touch {
+                        time_s,
+                        seat,
+                        impact_velocity_mps,
+                        ..
+                    } if seat == m.to && m.touch.is_none() => {
+                        m.touch = Some((time_s, impact_velocity_mps));
+                        // The cylinder has blown down once the valve is open.
+                        self.gas_on = false;
+                    }
+                    _ => {}
+                }
+            }
+            let s = &self.plant.state;
+            if m.touch.is_some() {
+                let z0 = self.plant.params.mechanical.half_travel_m;
+                let gap = z0 - m.to.direction() * s.position_m;
+                m.max_rebound_m = m.max_rebound_m.max(gap);
+            }
+            m.peak_current_a = m
+                .peak_current_a
+                .max(s.current_upper_a.abs())
+                .max(s.current_lower_a.abs());
+        }
+    }
+}
+
+/// Warm-up cycles a run gets under `options`.
+pub fn warmup_cycles(scenario: &Scenario, controller: &ControllerChoice, o: &RunOptions) -> u32 {
+    o.warmup_cycles.unwrap_or(if controller.learns() {
+        scenario.transition.learning_cycles
+    } else {
+        0
+    })
+}
+
+fn run_inner(
+    bench: &Testbench<'_>,
+    run: u64,
+    options: &RunOptions,
+    trace: Option<&mut TransitionTrace>,
+) -> Result<RunResult, RunError> {
+    let start = options.direction.from_seat();
+    let mut session = bench.session(run, options.method, start)?;
+    let cycles = bench.warmup_cycles(options);
+    let mut warmup_transitions = 0;
+    let mut warmup_failures = 0;
+    let mut warm = |session: &mut Session<'_>| {
+        let o = session.transition(None);
+        warmup_transitions += 1;
+        warmup_failures += u32::from(o.failures.any());
+    };
+    for _ in 0..cycles {
+        warm(&mut session);
+        warm(&mut session);
+    }
+    // A failed warm-up can leave the valve on the other seat: one more transition brings it
+    // back, so the measured one always goes the requested way.
+    if session.seat() != start {
+        warm(&mut session);
+    }
+    let outcome = session.transition(trace);
+    Ok(RunResult {
+        run,
+        warmup_transitions,
+        warmup_failures,
+        outcome,
+        plant: *session.plant_params(),
+    })
+}
+
+/// Run `run` of `scenario` with `controller` (see [`Testbench::run`]).
+pub fn run(
+    scenario: &Scenario,
+    controller: &ControllerChoice,
+    run: u64,
+    options: &RunOptions,
+) -> Result<RunResult, RunError> {
+    Testbench::new(scenario, *controller)?.run(run, options)
+}
+
+/// [`run`] with the trace of the measured transition.
+pub fn run_traced(
+    scenario: &Scenario,
+    controller: &ControllerChoice,
+    run: u64,
+    options: &RunOptions,
+) -> Result<(RunResult, TransitionTrace), RunError> {
+    Testbench::new(scenario, *controller)?.run_traced(run, options)
+}
+
+/// The runs `runs` in parallel, results in run order (see [`Testbench::run_many`]); the
+/// controller is designed once for all of them.
+pub fn run_many(
+    scenario: &Scenario,
+    controller: &ControllerChoice,
+    runs: Range<u64>,
+    options: &RunOptions,
+) -> Result<Vec<RunResult>, RunError> {
+    Testbench::new(scenario, *controller)?.run_many(runs, options)
+}
