@@ -21,9 +21,12 @@ pub struct OpenLoopCatch {
 }
 
 impl Default for OpenLoopCatch {
+    /// The setting that catches every run of the paper scenario (hard, at about 0.9 m/s): a
+    /// later catching voltage lands softer but starts to miss (the trade-off of P9, measured by
+    /// `camless valve sweep`).
     fn default() -> Self {
         Self {
-            tau1_s: 1.5e-3,
+            tau1_s: 1.0e-3,
             tau2_s: 3.5e-3,
             duty: 1.0,
         }
@@ -102,13 +105,13 @@ impl ControllerKind {
 /// Why a controller could not be designed for a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DesignError {
-    #[error("planning the {to:?} transition: {source}")]
+    #[error("planning the {to:?} transition")]
     Reference {
         to: Seat,
         #[source]
         source: ReferenceError,
     },
-    #[error("LQ design of the {stage} stage towards {to:?}: {source}")]
+    #[error("LQ design of the {stage} stage towards {to:?}")]
     Lq {
         to: Seat,
         stage: &'static str,

@@ -207,7 +207,7 @@ pub enum RunError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     /// The controller could not be designed for the scenario's model.
-    #[error("designing the controller for the scenario's model: {0}")]
+    #[error("designing the controller for the scenario's model")]
     Design(#[from] DesignError),
 }
 

@@ -284,3 +284,25 @@ fn no_spread_is_the_plant_itself_and_normal_stays_within_three_sigma() {
         "{mean} {sd}"
     );
 }
+
+#[test]
+fn every_shipped_scenario_parses_and_validates() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenarios");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let s = Scenario::from_toml_str(&text)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            s.validate()
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            seen += 1;
+        }
+    }
+    assert!(
+        seen >= 2,
+        "expected the shipped scenarios in {}",
+        dir.display()
+    );
+}
