@@ -7,8 +7,9 @@ use crate::valve::{check_plot_path, print_json, print_rows};
 use crate::{bench_figures, usage};
 use anyhow::Context;
 use camless_testbench::{
-    run_many, run_traced, warmup_cycles, ControllerChoice, Direction, FailureCounts, OpenLoopCatch,
-    RunOptions, RunResult, Scenario, Stat, Summary, Testbench, TransitionOutcome, TransitionTrace,
+    run_many, run_traced, warmup_cycles, ControllerChoice, Direction, FailureCounts, LearnedTable,
+    OpenLoopCatch, RunOptions, RunResult, Scenario, Stat, Summary, Testbench, TransitionOutcome,
+    TransitionTrace,
 };
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -202,6 +203,22 @@ pub struct LearnArgs {
     /// into this SVG file, and error norm and contact velocity per cycle into FILE-cycles.svg.
     #[arg(long, value_name = "FILE.svg")]
     plot: Option<PathBuf>,
+    /// The learned table (TOML): loaded before the first cycle if the file exists, written
+    /// after the last, so a later run (a restarted valve process) goes on from there.
+    #[arg(long, value_name = "FILE.toml")]
+    learned: Option<PathBuf>,
+}
+
+/// Reads a learned table, refusing a bad file with what is wrong in it.
+fn read_learned(path: &Path) -> anyhow::Result<LearnedTable> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the learned table {}", path.display()))?;
+    let table: LearnedTable =
+        toml::from_str(&text).with_context(|| format!("learned table {}", path.display()))?;
+    table
+        .validate()
+        .with_context(|| format!("learned table {}", path.display()))?;
+    Ok(table)
 }
 
 /// `dir/stem-suffix.svg` beside `path`.
@@ -684,6 +701,15 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
     let direction: Direction = args.world.direction.into();
     let bench = Testbench::new(&scenario, controller)?;
     let mut session = bench.session(0, RunOptions::default().method, direction.from_seat())?;
+    let mut loaded_from = None;
+    if let Some(path) = args.learned.as_deref().filter(|p| p.exists()) {
+        let table = read_learned(path)?;
+        session
+            .controller_mut()
+            .set_learned_table(table)
+            .with_context(|| format!("learned table {}", path.display()))?;
+        loaded_from = Some(table);
+    }
     let drawn = drawn_cycles(args.cycles);
     let mut cycles = Vec::with_capacity(args.cycles as usize);
     let mut traces: Vec<(u32, TransitionTrace, TransitionOutcome)> = Vec::new();
@@ -707,6 +733,12 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
         });
         // The way back (learned from too).
         session.transition(None);
+    }
+    if let Some(path) = &args.learned {
+        let table = session.controller().learned_table();
+        let text = toml::to_string(table).context("encoding the learned table")?;
+        std::fs::write(path, text)
+            .with_context(|| format!("writing the learned table {}", path.display()))?;
     }
     if let Some(path) = &args.plot {
         let title = format!(
@@ -738,6 +770,16 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
         direction_name(direction),
         scenario.seed
     )?;
+    if let (Some(path), Some(table)) = (&args.learned, loaded_from) {
+        let d = table.direction(direction.from_seat().opposite());
+        writeln!(
+            out,
+            "learned table {} loaded: {} cycles learned before, flux offset {:.2} mWb",
+            path.display(),
+            d.cycles,
+            d.flux_offset_wb * 1e3
+        )?;
+    }
     let rows: Vec<(String, String)> = cycles
         .iter()
         .map(|c| {

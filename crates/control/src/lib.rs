@@ -8,12 +8,14 @@
 //! allocation per tick.
 
 pub mod holding;
+pub mod learning;
 pub mod lq;
 pub mod observer;
 pub mod reference;
 pub mod valve;
 
 pub use camless_physics::Seat;
+pub use learning::{LearnedDirection, LearnedTable, LearnedTableError};
 pub use valve::{
     ControllerConfig, ControllerKind, DesignError, LearningStatus, LqDesign, LqSettings,
     OpenLoopCatch, Phase, StateEstimate, TransitionLog, ValveController,

@@ -23,6 +23,11 @@ use serde::Serialize;
 pub struct ObserverGains {
     /// Bandwidth w of the error dynamics [rad/s].
     pub bandwidth_rad_s: f64,
+    /// Rate at which the measured coil current pulls the flux estimate [1/s]; 0 is the paper's
+    /// observer from position alone. With a current sensor (every driver has one: the holding
+    /// loop needs it) the fluxes become directly observable, and an error of the model's
+    /// resistance or magnetic constants no longer drifts the force estimate.
+    pub current_correction_per_s: f64,
 }
 
 impl Default for ObserverGains {
@@ -31,6 +36,7 @@ impl Default for ObserverGains {
     fn default() -> Self {
         Self {
             bandwidth_rad_s: 2500.0,
+            current_correction_per_s: 2000.0,
         }
     }
 }
@@ -142,6 +148,17 @@ impl Observer {
         self.refresh();
     }
 
+    /// Sets the armature mass the observer's model uses [kg] (the controller adapts it to the
+    /// pace it measures in flight).
+    pub fn set_mass(&mut self, mass_kg: f64) {
+        self.model.mechanical.mass_kg = mass_kg;
+    }
+
+    /// Sets the spring stiffness the observer's model uses [N/m].
+    pub fn set_spring(&mut self, spring_n_per_m: f64) {
+        self.model.mechanical.spring_n_per_m = spring_n_per_m;
+    }
+
     /// The estimate.
     pub fn state(&self) -> &ObservedState {
         &self.state
@@ -170,6 +187,7 @@ impl Observer {
         voltage_upper: f64,
         voltage_lower: f64,
         measured_position: f64,
+        measured_currents: Option<(f64, f64)>,
         dt: f64,
     ) {
         let p = self.model;
@@ -203,6 +221,22 @@ impl Observer {
             self.y[0] += 3.0 * w * dt * e;
             self.y[1] += 3.0 * w * w * dt * e;
             self.disturbance += w * w * w * dt * e;
+        }
+        if let Some((iu, il)) = measured_currents {
+            // Flux correction from the current error: d lambda = chi2 d i, with chi2 the
+            // incremental inductance at the estimate (a fraction per sample, so noise averages).
+            let k = (self.gains.current_correction_per_s * dt).min(1.0);
+            if k > 0.0 {
+                let mag = &self.model.magnet;
+                let (xu, xl) = (z0 - self.y[0], z0 + self.y[0]);
+                let iu_hat = current_of_flux(mag, xu, self.y[2]);
+                let il_hat = current_of_flux(mag, xl, self.y[3]);
+                let target_u = flux_of_current(mag, xu, iu.max(0.0));
+                let target_l = flux_of_current(mag, xl, il.max(0.0));
+                let _ = (iu_hat, il_hat);
+                self.y[2] += k * (target_u - self.y[2]);
+                self.y[3] += k * (target_l - self.y[3]);
+            }
         }
         self.bound(z0);
         self.refresh();

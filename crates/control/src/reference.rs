@@ -3,22 +3,22 @@
 //! Catching is a question of flux: the catching coil's force is set by its flux linkage, and
 //! the voltage changes the flux only at a bounded rate. A soft landing that holds needs, at the
 //! touch, a small velocity *and* a flux high enough that the magnet out-pulls the springs on the
-//! seat. The plan therefore has three parts:
+//! seat. The plan is therefore a **flux schedule over the gap**, not over time:
 //!
-//! 1. **build**: full supply on the catching coil from motion start until its flux reaches a
-//!    coasting value (the magnet is weak far away; the flux must be there when it is not);
-//! 2. **coast**: flux held (V = r i), the closing gap raises the force by itself;
-//! 3. **boost**: a constant boost voltage raises the flux so that it reaches the holding level
-//!    exactly at the touch, at the contact velocity asked for.
+//! - a coasting flux lambda_c far from the seat (built at the full supply from the release
+//!   command: the magnet is weak far away, and the flux must be there when it is not);
+//! - from the boost gap g_b on, the flux rises linearly with the closing gap to the touch flux
+//!   lambda_t, at which the force on the seat is `holding_margin` times the springs' force.
 //!
-//! The boost part is found by integrating the model *backwards* from the touch (seat, contact
-//! velocity, holding current) at the boost voltage; the coasting flux by bisection so that the
-//! forward coast meets that backward curve at the same flux and velocity. The result is
-//! dynamically consistent with the model (saturation included) and gives the feedforward voltage,
-//! the reference states of the LQ feedback, and the time base of the learning.
+//! Indexed by position, the schedule gives the same force at the same place whatever the clock
+//! says, so a plant that swings faster or slower than the model meets the same energy balance.
+//! The coasting flux is found by bisection so that the model, flying the schedule, touches at
+//! the contact velocity asked for. The forward flight, sampled, is the reference of the
+//! feedback (speed against position) and the time base of the learning.
 
-use camless_physics::actuator::{derivatives, Contact, PlantInput};
-use camless_physics::integrate::rk4_step;
+use crate::learning::{ErrorSampler, LearningGrid, LEARNING_GAP_M};
+use camless_physics::actuator::PlantInput;
+use camless_physics::identify::blocked_flux_linkage;
 use camless_physics::{
     Actuator, ActuatorParams, ActuatorState, MagnetParams, Method, Seat, SeatEvent,
 };
@@ -48,7 +48,10 @@ pub struct ReferencePlan {
     pub contact_velocity_mps: f64,
     /// Catching force at the touch as a multiple of the springs' force on the seat.
     pub holding_margin: f64,
-    /// Voltage of the boost part [V]; below the supply, so the feedback keeps some authority.
+    /// Gap at which the flux starts to rise from the coasting to the touch flux [m].
+    pub boost_gap_m: f64,
+    /// Highest catching voltage the plan uses once the flux rises [V]: below the supply, so the
+    /// feedback keeps authority to make up for a lagging flux.
     pub boost_voltage_v: f64,
     /// Holding current before the release and after the landing [A].
     pub holding_current_a: f64,
@@ -57,9 +60,10 @@ pub struct ReferencePlan {
 impl Default for ReferencePlan {
     fn default() -> Self {
         Self {
-            contact_velocity_mps: 0.02,
-            holding_margin: 1.05,
-            boost_voltage_v: 140.0,
+            contact_velocity_mps: 0.2,
+            holding_margin: 1.1,
+            boost_gap_m: 0.6e-3,
+            boost_voltage_v: 150.0,
             holding_current_a: 0.4,
         }
     }
@@ -80,17 +84,25 @@ pub struct Reference {
     pub transition_s: f64,
     /// The coasting flux linkage of the catching coil [Wb].
     pub coast_flux_wb: f64,
+    /// The flux linkage at the touch [Wb].
+    pub touch_flux_wb: f64,
     /// Gap at which the boost starts [m].
     pub boost_gap_m: f64,
     /// Model release delay: command to motion start [s].
     pub release_delay_s: f64,
+    /// The flux loop the plan was flown with (the controller's).
+    pub flux_loop: FluxLoop,
 }
 
 /// Why no reference could be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReferenceError {
-    #[error("no coasting flux lets the model meet the landing curve towards the {to:?} seat (boost {boost_v} V, contact {v_land} m/s): the plan is infeasible for this actuator")]
-    Infeasible { to: Seat, boost_v: f64, v_land: f64 },
+    #[error("no coasting flux lets the model land on the {to:?} seat at {v_land} m/s with the flux rising from {boost_gap_mm} mm: the plan is infeasible for this actuator")]
+    Infeasible {
+        to: Seat,
+        boost_gap_mm: f64,
+        v_land: f64,
+    },
     #[error("the model does not leave the {from:?} seat after the reverse pulse")]
     NoRelease { from: Seat },
     #[error(
@@ -121,203 +133,215 @@ pub fn current_for_force(mag: &MagnetParams, gap: f64, force: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
-/// A point of the backward landing curve: gap, speed towards the seat, flux (as the integral of
-/// V - r i, zero at the touch) and catching current.
-#[derive(Debug, Clone, Copy)]
-struct CurvePoint {
-    gap: f64,
-    speed: f64,
-    flux_from_touch: f64,
+/// The flux schedule: lambda(gap) and d lambda / d gap.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FluxSchedule {
+    pub coast_wb: f64,
+    pub touch_wb: f64,
+    pub boost_gap_m: f64,
 }
 
-/// Integrates the model backwards from the touch at the boost voltage, for `duration`.
-fn landing_curve(
-    model: &ActuatorParams,
-    to: Seat,
-    plan: &ReferencePlan,
-) -> Result<Vec<CurvePoint>, ReferenceError> {
-    let d = to.direction();
-    let z0 = model.mechanical.half_travel_m;
-    let spring = 2.0 * model.mechanical.spring_n_per_m * z0;
-    let needed = plan.holding_margin * spring;
-    let max = model.magnet.force(0.0, 30.0);
-    if max <= needed {
-        return Err(ReferenceError::TooWeak {
-            needed_n: needed,
-            max_n: max,
-        });
-    }
-    let i_touch = current_for_force(&model.magnet, 0.0, needed);
-    let mut y = [d * z0, d * plan.contact_velocity_mps, 0.0, 0.0, 0.0];
-    match to {
-        Seat::Upper => y[2] = i_touch,
-        Seat::Lower => y[3] = i_touch,
-    }
-    let u = PlantInput::default().with_voltage(to, plan.boost_voltage_v);
-    let f = |y: &[f64; 5]| derivatives(model, Contact::Free, y, &u);
-    let h = -1e-6;
-    let mut flux = 0.0;
-    let mut out = Vec::with_capacity(2000);
-    for _ in 0..3000 {
-        let i = if to == Seat::Upper { y[2] } else { y[3] };
-        out.push(CurvePoint {
-            gap: z0 - d * y[0],
-            speed: d * y[1],
-            flux_from_touch: flux,
-        });
-        if i <= 0.0 || z0 - d * y[0] > 3e-3 {
-            break;
+impl FluxSchedule {
+    /// The scheduled flux at `gap` and its slope along the travel, d lambda / d s
+    /// (= -d lambda / d gap) [Wb, Wb/m].
+    #[inline]
+    pub fn at_gap(&self, gap: f64) -> (f64, f64) {
+        if gap >= self.boost_gap_m {
+            (self.coast_wb, 0.0)
+        } else {
+            // lambda = lambda_t - (lambda_t - lambda_c) (g / g_b)^p: with p < 1 most of the
+            // rise comes close to the seat, where the armature is slow and the force strong.
+            let p = BOOST_EXPONENT;
+            let x = (gap.max(1e-9) / self.boost_gap_m).min(1.0);
+            let rise = self.touch_wb - self.coast_wb;
+            let slope = rise * p * x.powf(p - 1.0) / self.boost_gap_m;
+            (
+                self.touch_wb - rise * x.powf(p),
+                slope.min(MAX_FLUX_SLOPE_WB_PER_M),
+            )
         }
-        let y1 = rk4_step(&f, &y, h);
-        let i1 = if to == Seat::Upper { y1[2] } else { y1[3] };
-        // Backwards in time the flux falls by the boost voltage less the resistive drop.
-        flux += h * (plan.boost_voltage_v - model.magnet.resistance_ohm * 0.5 * (i + i1));
-        y = y1;
     }
-    Ok(out)
 }
 
-/// Result of simulating the plan forward with one coasting flux.
-struct Flight {
-    touch: Option<(f64, f64)>,
-    /// (time since the command, s, v, catch current, catch voltage, catch flux), every
-    /// microsecond.
-    trace: Vec<(f64, f64, f64, f64, f64, f64)>,
-    release_delay_s: f64,
-    /// Where the coast met the landing curve: (gap, speed mismatch forward - curve).
-    junction: Option<(f64, f64)>,
+/// Shape of the flux rise over the boost gap.
+const BOOST_EXPONENT: f64 = 0.3;
+/// Cap of the scheduled flux slope (the rise becomes vertical at the seat for an exponent
+/// below 1) [Wb/m].
+const MAX_FLUX_SLOPE_WB_PER_M: f64 = 2_000.0;
+
+/// The discrete flux loop the controller runs, which the plan is flown with too: so that on a
+/// plant exactly like the model the controller reproduces the reference, delay included.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FluxLoop {
+    /// Sample period of the controller [s].
+    pub dt_s: f64,
+    /// Computation delay: a command acts this long after its sample [s] (whole samples).
+    pub delay_samples: usize,
+    /// Flux-error gains [V/Wb], far from and near the seat.
+    pub far_gain_v_per_wb: f64,
+    pub near_gain_v_per_wb: f64,
+    /// Gap below which the near gain applies [m].
+    pub switch_gap_m: f64,
+    /// Highest voltage of the scheduled law once the flux rises (headroom for feedback) [V].
+    pub boost_voltage_v: f64,
+    pub supply_v: f64,
 }
 
-/// Flies the plan with coasting flux `coast` (absolute, from motion start); the boost starts
-/// where the coasting armature reaches the point of the landing curve with flux `coast`.
+/// Commands the flux loop keeps for its pipeline (the computation delay).
+pub const FLUX_LOOP_PIPELINE: usize = 4;
+
+impl FluxLoop {
+    /// The scheduled catching voltage at a sample: feedforward r i + (d lambda/ds) v, plus the
+    /// flux error against the schedule where the armature will be when the command acts, with
+    /// the flux predicted over the commands still in the pipeline (newest first).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn voltage(
+        &self,
+        schedule: &FluxSchedule,
+        resistance_ohm: f64,
+        z0: f64,
+        s: f64,
+        speed: f64,
+        flux: f64,
+        current: f64,
+        pipeline: &[f64],
+        flux_offset_wb: f64,
+        flux_scale: f64,
+    ) -> f64 {
+        let lead = (self.delay_samples as f64 + 0.5) * self.dt_s;
+        let s_ahead = (s + speed * lead).min(z0);
+        let gap_ahead = z0 - s_ahead;
+        let (target, slope) = schedule.at_gap(gap_ahead);
+        let (target, slope) = (target * flux_scale, slope * flux_scale);
+        let n = self.delay_samples.min(pipeline.len());
+        let flux_pred = flux
+            + pipeline[..n]
+                .iter()
+                .map(|u| (u - resistance_ohm * current) * self.dt_s)
+                .sum::<f64>();
+        let gain = if z0 - s < self.switch_gap_m {
+            self.near_gain_v_per_wb
+        } else {
+            self.far_gain_v_per_wb
+        };
+        let u = resistance_ohm * current
+            + slope * speed.max(0.0)
+            + gain * (target + flux_offset_wb - flux_pred);
+        let u = if gap_ahead < schedule.boost_gap_m {
+            u.min(self.boost_voltage_v)
+        } else {
+            u
+        };
+        u.clamp(-self.supply_v, self.supply_v)
+    }
+}
+
+/// One forward flight of the model under `schedule`: (touch: (time from departure, speed),
+/// departure time from the command, trace every microsecond when `record`).
+type PlanFlight = (
+    Option<(f64, f64)>,
+    Option<f64>,
+    Vec<(f64, f64, f64, f64, f64, f64)>,
+);
+
 fn fly(
     model: &ActuatorParams,
     to: Seat,
     plan: &ReferencePlan,
-    curve: &[CurvePoint],
-    coast: f64,
+    schedule: &FluxSchedule,
+    flux_loop: &FluxLoop,
     record: bool,
-) -> Result<Flight, ReferenceError> {
+) -> PlanFlight {
     let from = to.opposite();
     let d = to.direction();
     let z0 = model.mechanical.half_travel_m;
     let vs = model.driver.supply_v;
     let r = model.magnet.resistance_ohm;
-    // The flux at the touch is the coasting flux plus what the boost adds; the boost starts at
-    // the curve point whose flux (from the touch, negative) is `coast - touch_flux`. With the
-    // touch flux unknown in absolute terms, match by the flux the boost adds instead: the
-    // junction is the curve point where the boost still has to add `touch_flux - coast`, and
-    // the touch flux is the linear-region flux of the holding current on the seat.
-    let i_touch = current_for_force(
-        &model.magnet,
-        0.0,
-        plan.holding_margin * 2.0 * model.mechanical.spring_n_per_m * z0,
-    );
-    let touch_flux = model.magnet.chi2_linear(0.0) * i_touch;
-    let to_add = touch_flux - coast;
-    let junction_point = curve.iter().find(|p| -p.flux_from_touch >= to_add).copied();
+    let mag = &model.magnet;
     let mut a = Actuator::new(
         *model,
         ActuatorState::held(model, from, plan.holding_current_a),
         Method::Rk4 { step_s: 1e-6 },
     );
-    let h = 1e-6;
+    let per_sample = (flux_loop.dt_s / 1e-6).round().max(1.0) as usize;
+    let h = flux_loop.dt_s / per_sample as f64;
     let mut pulse = true;
-    let mut t0: Option<f64> = None;
-    let mut flux = 0.0;
-    let mut phase = 0u8; // 0 build, 1 coast, 2 boost
-    let mut touch = None;
-    let mut junction = None;
+    // Commands issued, newest first: (catching voltage, releasing voltage).
+    let mut issued = [(0.0_f64, 0.0_f64); FLUX_LOOP_PIPELINE + 1];
+    let mut depart: Option<f64> = None;
+    let mut touch: Option<(f64, f64)> = None;
     let mut trace = Vec::new();
+    let mut k = 0usize;
     while a.state.time_s < 20e-3 {
+        // A sample: read the state, compute a command; it acts after the delay.
+        let ic = a.state.current(to);
+        let gap = z0 - d * a.state.position_m;
+        let s = d * a.state.position_m;
+        let speed = d * a.state.velocity_mps;
+        let flux = blocked_flux_linkage(mag, gap.max(0.0), ic);
         if a.state.current(from) <= 0.0 {
             pulse = false;
         }
-        let ic = a.state.current(to);
-        let gap = z0 - d * a.state.position_m;
-        let speed = d * a.state.velocity_mps;
-        if t0.is_some() && touch.is_none() {
-            if phase == 0 && flux >= coast {
-                phase = 1;
-            }
-            if phase < 2 {
-                if let Some(j) = junction_point {
-                    if gap <= j.gap {
-                        junction = Some((gap, speed - j.speed));
-                        phase = 2;
-                    }
-                }
-            }
-        }
-        let vc = match t0 {
-            Some(_) if touch.is_some() => {
-                if ic < plan.holding_current_a {
-                    vs
-                } else {
-                    r * plan.holding_current_a
-                }
-            }
-            Some(_) => match phase {
-                0 => vs,
-                1 => r * ic,
-                _ => plan.boost_voltage_v,
-            },
-            None => 0.0,
+        let vc = if touch.is_some() {
+            // After the touch: hold the touch flux.
+            (r * ic + 0.5 / flux_loop.dt_s * (schedule.touch_wb - flux)).clamp(-vs, vs)
+        } else {
+            let pipeline: [f64; FLUX_LOOP_PIPELINE] = core::array::from_fn(|j| issued[j].0);
+            flux_loop.voltage(schedule, r, z0, s, speed, flux, ic, &pipeline, 0.0, 1.0)
         };
+        issued.copy_within(0..FLUX_LOOP_PIPELINE, 1);
+        issued[0] = (vc, if pulse { -vs } else { 0.0 });
+        let (v_catch, v_release) = issued[flux_loop.delay_samples.min(FLUX_LOOP_PIPELINE)];
         let u = PlantInput::default()
-            .with_voltage(from, if pulse { -vs } else { 0.0 })
-            .with_voltage(to, vc);
-        let events = a.advance(h, &u);
-        if t0.is_some() {
-            flux += (vc - r * ic) * h;
-        }
-        for e in events.iter() {
-            match *e {
-                SeatEvent::Depart { time_s, seat, .. } if seat == from => {
-                    t0.get_or_insert(time_s);
+            .with_voltage(from, v_release)
+            .with_voltage(to, v_catch);
+        for _ in 0..per_sample {
+            let events = a.advance(h, &u);
+            for e in events.iter() {
+                match *e {
+                    SeatEvent::Depart { time_s, seat, .. } if seat == from => {
+                        depart.get_or_insert(time_s);
+                    }
+                    SeatEvent::Touch {
+                        time_s,
+                        seat,
+                        impact_velocity_mps,
+                        ..
+                    } if seat == to && touch.is_none() => {
+                        touch = Some((time_s - depart.unwrap_or(0.0), impact_velocity_mps));
+                    }
+                    _ => {}
                 }
-                SeatEvent::Touch {
-                    time_s,
-                    seat,
-                    impact_velocity_mps,
-                    ..
-                } if seat == to && touch.is_none() => {
-                    touch = Some((time_s - t0.unwrap_or(time_s), impact_velocity_mps));
-                }
-                _ => {}
+            }
+            if record {
+                let ic = a.state.current(to);
+                let gap = z0 - d * a.state.position_m;
+                trace.push((
+                    a.state.time_s,
+                    d * a.state.position_m,
+                    d * a.state.velocity_mps,
+                    ic,
+                    v_catch,
+                    blocked_flux_linkage(mag, gap.max(0.0), ic),
+                ));
             }
         }
-        if record {
-            trace.push((
-                a.state.time_s,
-                d * a.state.position_m,
-                d * a.state.velocity_mps,
-                a.state.current(to),
-                vc,
-                flux,
-            ));
-        }
-        if let Some(t0) = t0 {
+        k += 1;
+        let _ = k;
+        let speed = d * a.state.velocity_mps;
+        if let Some(t0) = depart {
             if let Some((tt, _)) = touch {
                 if a.state.time_s - t0 > tt + 1e-3 {
                     break;
                 }
-            }
-            if !record && junction.is_some() {
-                break;
-            }
-            if touch.is_none() && speed < 0.0 && a.state.time_s - t0 > 1e-3 {
+            } else if speed < 0.0 && a.state.time_s - t0 > 1e-3 {
+                // Turned back short of the seat.
                 break;
             }
         }
     }
-    let t0 = t0.ok_or(ReferenceError::NoRelease { from })?;
-    Ok(Flight {
-        touch,
-        trace,
-        release_delay_s: t0,
-        junction,
-    })
+    (touch, depart, trace)
 }
 
 impl Reference {
@@ -326,29 +350,56 @@ impl Reference {
         model: &ActuatorParams,
         to: Seat,
         plan: &ReferencePlan,
-        dt_s: f64,
+        flux_loop: &FluxLoop,
     ) -> Result<Self, ReferenceError> {
-        let curve = landing_curve(model, to, plan)?;
-        // Bisection on the coasting flux: more flux reaches the junction faster than the curve.
+        let dt_s = flux_loop.dt_s;
+        let z0 = model.mechanical.half_travel_m;
+        let mag = &model.magnet;
+        let needed = plan.holding_margin * 2.0 * model.mechanical.spring_n_per_m * z0;
+        let max = mag.force(0.0, 30.0);
+        if max <= needed {
+            return Err(ReferenceError::TooWeak {
+                needed_n: needed,
+                max_n: max,
+            });
+        }
+        let touch_wb = blocked_flux_linkage(mag, 0.0, current_for_force(mag, 0.0, needed));
+        let schedule = |coast_wb: f64| FluxSchedule {
+            coast_wb,
+            touch_wb,
+            boost_gap_m: plan.boost_gap_m,
+        };
         let infeasible = ReferenceError::Infeasible {
             to,
-            boost_v: plan.boost_voltage_v,
+            boost_gap_mm: plan.boost_gap_m * 1e3,
             v_land: plan.contact_velocity_mps,
         };
-        let (mut lo, mut hi) = (0.0_f64, 0.6_f64);
+        // Bisection on the coasting flux: more flux lands harder (or at all).
+        let lands_too_hard =
+            |coast: f64| match fly(model, to, plan, &schedule(coast), flux_loop, false).0 {
+                Some((_, v)) => v > plan.contact_velocity_mps,
+                None => false,
+            };
+        let (mut lo, mut hi) = (0.0_f64, touch_wb);
+        if !lands_too_hard(hi) {
+            return Err(infeasible);
+        }
         for _ in 0..40 {
             let mid = 0.5 * (lo + hi);
-            match fly(model, to, plan, &curve, mid, false)?.junction {
-                Some((_, mismatch)) if mismatch > 0.0 => hi = mid,
-                _ => lo = mid,
+            if lands_too_hard(mid) {
+                hi = mid;
+            } else {
+                lo = mid;
             }
         }
         let coast = hi;
-        let flight = fly(model, to, plan, &curve, coast, true)?;
-        let (t_touch, v_touch) = flight.touch.ok_or(infeasible.clone())?;
-        let boost_gap_m = flight.junction.map(|j| j.0).ok_or(infeasible)?;
+        let (touch, depart, trace) = fly(model, to, plan, &schedule(coast), flux_loop, true);
+        let (t_touch, v_touch) = touch.ok_or(infeasible)?;
+        let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
+            from: to.opposite(),
+        })?;
         let mut samples = [ReferenceSample::default(); REFERENCE_CAPACITY];
-        let n = ((flight.trace.last().map_or(0.0, |s| s.0)) / dt_s).floor() as usize + 1;
+        let n = ((trace.last().map_or(0.0, |s| s.0)) / dt_s).floor() as usize + 1;
         if n > REFERENCE_CAPACITY {
             return Err(ReferenceError::TooLong {
                 capacity: REFERENCE_CAPACITY,
@@ -357,10 +408,10 @@ impl Reference {
         let mut j = 0;
         for (k, sample) in samples.iter_mut().enumerate().take(n) {
             let tau = k as f64 * dt_s;
-            while j + 1 < flight.trace.len() && flight.trace[j + 1].0 <= tau {
+            while j + 1 < trace.len() && trace[j + 1].0 <= tau {
                 j += 1;
             }
-            let p = flight.trace[j];
+            let p = trace[j];
             *sample = ReferenceSample {
                 position_m: p.1,
                 velocity_mps: p.2,
@@ -370,7 +421,7 @@ impl Reference {
             };
         }
         let contact_index =
-            (((t_touch + flight.release_delay_s) / dt_s).ceil() as usize).min(n.saturating_sub(1));
+            (((t_touch + release_delay_s) / dt_s).ceil() as usize).min(n.saturating_sub(1));
         Ok(Self {
             to,
             dt_s,
@@ -380,9 +431,85 @@ impl Reference {
             contact_velocity_mps: v_touch,
             transition_s: t_touch,
             coast_flux_wb: coast,
-            boost_gap_m,
-            release_delay_s: flight.release_delay_s,
+            touch_flux_wb: touch_wb,
+            boost_gap_m: plan.boost_gap_m,
+            release_delay_s,
+            flux_loop: *flux_loop,
         })
+    }
+
+    /// The learning instants over the last `window_m` before the seat, and the model's
+    /// sensitivity of the weighted error to a flux offset of the schedule.
+    pub fn learning_grid(
+        &self,
+        model: &ActuatorParams,
+        plan: &ReferencePlan,
+        window_m: f64,
+    ) -> LearningGrid {
+        let z0 = model.mechanical.half_travel_m;
+        let flight = &self.samples[..=self.contact_index.min(self.len - 1)];
+        let crossing = |level: f64| -> f64 {
+            let k = flight.partition_point(|r| r.position_m < level).max(1);
+            let k = k.min(flight.len() - 1);
+            let (a, b) = (flight[k - 1], flight[k]);
+            let w =
+                ((level - a.position_m) / (b.position_m - a.position_m).max(1e-15)).clamp(0.0, 1.0);
+            (k as f64 - 1.0 + w) * self.dt_s
+        };
+        let entry_s = crossing(z0 - window_m);
+        let touch_s = self.release_delay_s + self.transition_s;
+        let window_s = (touch_s - entry_s).max(1e-6);
+        // The model flown with the whole schedule raised by a small offset: how far ahead of
+        // the reference it runs over the window.
+        let delta = 2e-3;
+        let raised = FluxSchedule {
+            coast_wb: self.coast_flux_wb + delta,
+            touch_wb: self.touch_flux_wb + delta,
+            boost_gap_m: self.boost_gap_m,
+        };
+        let (touch, depart, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
+        let touch_at = match (touch, depart) {
+            (Some((t, _)), Some(d)) => t + d,
+            _ => f64::INFINITY,
+        };
+        let grid = LearningGrid {
+            window_m,
+            window_s,
+            sensitivity_m_per_wb: 0.0,
+            approach_sensitivity_mps_per_wb: 0.0,
+            approach_speed_mps: 0.0,
+        };
+        let mut sampler = ErrorSampler::default();
+        let mut landed = false;
+        for w in trace.windows(2) {
+            let (p, q) = (w[0], w[1]);
+            if q.0 >= touch_at {
+                landed = true;
+                break;
+            }
+            let v_ref = self.at_position(q.1).velocity_mps;
+            sampler.observe(&grid, z0, q.0 - p.0, q.1, q.2, v_ref);
+        }
+        let e = sampler.finish(&grid, landed);
+        // The speed where the flight passes the learning gap, raised against planned.
+        let s_l = z0 - LEARNING_GAP_M;
+        let v_plan = self.at_position(s_l).velocity_mps;
+        let v_raised = trace.iter().find(|p| p.1 >= s_l).map_or(v_plan, |p| p.2);
+        LearningGrid {
+            sensitivity_m_per_wb: e / delta,
+            approach_sensitivity_mps_per_wb: (v_raised - v_plan) / delta,
+            approach_speed_mps: v_plan,
+            ..grid
+        }
+    }
+
+    /// The flux schedule the plan flies.
+    pub fn schedule(&self) -> FluxSchedule {
+        FluxSchedule {
+            coast_wb: self.coast_flux_wb,
+            touch_wb: self.touch_flux_wb,
+            boost_gap_m: self.boost_gap_m,
+        }
     }
 
     /// The reference `tau` seconds after the release command (the last sample once the plan is

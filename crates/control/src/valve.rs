@@ -2,9 +2,10 @@
 //! holding -> release (reverse pulse) -> flight (catch law) -> landing -> holding on the other seat.
 
 use crate::holding::CurrentLoop;
+use crate::learning::{ErrorSampler, LearnedTable, LearningGrid, LEARNING_GAP_M, MAX_OFFSET_WB};
 use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
-use crate::reference::{Reference, ReferenceError, ReferencePlan};
+use crate::reference::{FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE};
 use crate::{CoilCommand, Measurement, Seat};
 use camless_physics::ActuatorParams;
 use serde::{Deserialize, Serialize};
@@ -44,13 +45,18 @@ pub struct LqSettings {
     pub near: LqWeights,
     /// Catching-coil gap below which the near gains apply [m].
     pub switch_gap_m: f64,
-    /// Travel from the released seat after which the reference is looked up by position [m].
-    pub position_indexed_after_m: f64,
+    /// Mid-stroke marks at -/+ this position (travel frame) between which the flight's pace is
+    /// timed [m].
+    pub pace_mark_m: f64,
     /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
     pub capture_velocity_mps: f64,
     pub observer: ObserverGains,
     /// Learn the feedforward from cycle to cycle.
     pub learning: bool,
+    /// The learning samples the last this much of the travel [m] (the paper: 1 mm).
+    pub learning_window_m: f64,
+    /// Fraction of the model-predicted correction applied per cycle.
+    pub learning_gain: f64,
 }
 
 impl Default for LqSettings {
@@ -64,16 +70,18 @@ impl Default for LqSettings {
                 voltage_v: 100.0,
             },
             near: LqWeights {
-                position_m: 20e-6,
+                position_m: 1.0,
                 velocity_mps: 0.05,
                 current_a: 1.0,
                 voltage_v: 100.0,
             },
             switch_gap_m: 0.5e-3,
-            position_indexed_after_m: 1.0e-3,
-            capture_velocity_mps: 0.05,
+            pace_mark_m: 2.0e-3,
+            capture_velocity_mps: 0.2,
             observer: ObserverGains::default(),
             learning: false,
+            learning_window_m: 1.0e-3,
+            learning_gain: 0.4,
         }
     }
 }
@@ -124,6 +132,10 @@ pub enum DesignError {
 #[derive(Debug, Clone)]
 pub struct DirectionDesign {
     pub reference: Reference,
+    /// When the reference crosses -pace_mark and +pace_mark (travel frame), from the command [s].
+    pub pace_marks_s: [f64; 2],
+    /// The learning instants in the last millimetre and the model's sensitivity.
+    pub learning: LearningGrid,
     pub far: LqGains,
     pub near: LqGains,
 }
@@ -150,47 +162,49 @@ impl LqDesign {
         model: &ActuatorParams,
         settings: LqSettings,
         sample_hz: f64,
+        command_delay_s: f64,
     ) -> Result<Self, DesignError> {
         let dt = 1.0 / sample_hz;
+        let first_loop = FluxLoop {
+            dt_s: dt,
+            delay_samples: ((command_delay_s * sample_hz).round() as usize).min(FLUX_LOOP_PIPELINE),
+            far_gain_v_per_wb: 0.5 / dt,
+            near_gain_v_per_wb: 0.5 / dt,
+            switch_gap_m: settings.switch_gap_m,
+            boost_voltage_v: settings.plan.boost_voltage_v,
+            supply_v: model.driver.supply_v,
+        };
         let one = |to: Seat| -> Result<DirectionDesign, DesignError> {
-            let reference = Reference::plan(model, to, &settings.plan, dt)
+            // Two passes: a plan flown with a plain flux loop gives the operating points of the
+            // Riccati designs; the final plan is flown with the designed flux gains, which the
+            // controller then runs.
+            let first = Reference::plan(model, to, &settings.plan, &first_loop)
                 .map_err(|source| DesignError::Reference { to, source })?;
-            let z0 = model.mechanical.half_travel_m;
-            // Operating points: the reference where it crosses 2 mm (far) and the switch gap (near).
-            let at_gap = |gap: f64| {
-                let s = reference
+            let (far, near) = Self::gains(model, to, &settings, &first, dt)?;
+            let flux_loop = FluxLoop {
+                far_gain_v_per_wb: far.k[2],
+                near_gain_v_per_wb: near.k[2],
+                ..first_loop
+            };
+            let reference = Reference::plan(model, to, &settings.plan, &flux_loop)
+                .map_err(|source| DesignError::Reference { to, source })?;
+            let cross = |s_mark: f64| {
+                let k = reference
                     .samples()
                     .iter()
-                    .find(|r| z0 - r.position_m <= gap)
-                    .copied()
-                    .unwrap_or_default();
-                OperatingPoint {
-                    gap_m: gap,
-                    current_a: s.current_a.max(0.1),
-                    velocity_mps: s.velocity_mps,
-                }
+                    .position(|r| r.position_m >= s_mark)
+                    .unwrap_or(0)
+                    .max(1);
+                let (a, b) = (reference.samples()[k - 1], reference.samples()[k]);
+                let w = (s_mark - a.position_m) / (b.position_m - a.position_m).max(1e-15);
+                (k as f64 - 1.0 + w.clamp(0.0, 1.0)) * dt
             };
-            let far =
-                lq::design(model, to, &at_gap(2e-3), &settings.far, dt).map_err(|source| {
-                    DesignError::Lq {
-                        to,
-                        stage: "far",
-                        source,
-                    }
-                })?;
-            let near = lq::design(
-                model,
-                to,
-                &at_gap(0.5 * settings.switch_gap_m),
-                &settings.near,
-                dt,
-            )
-            .map_err(|source| DesignError::Lq {
-                to,
-                stage: "near",
-                source,
-            })?;
+            let pace_marks_s = [cross(-settings.pace_mark_m), cross(settings.pace_mark_m)];
+            let learning =
+                reference.learning_grid(model, &settings.plan, settings.learning_window_m);
             Ok(DirectionDesign {
+                learning,
+                pace_marks_s,
                 reference,
                 far,
                 near,
@@ -202,10 +216,121 @@ impl LqDesign {
         })
     }
 
+    /// The far and near gain sets, linearised where `reference` crosses 2 mm and half the
+    /// switch gap.
+    fn gains(
+        model: &ActuatorParams,
+        to: Seat,
+        settings: &LqSettings,
+        reference: &Reference,
+        dt: f64,
+    ) -> Result<(LqGains, LqGains), DesignError> {
+        let z0 = model.mechanical.half_travel_m;
+        let at_gap = |gap: f64| {
+            let s = reference
+                .samples()
+                .iter()
+                .find(|r| z0 - r.position_m <= gap)
+                .copied()
+                .unwrap_or_default();
+            OperatingPoint {
+                gap_m: gap,
+                current_a: s.current_a.max(0.1),
+                velocity_mps: s.velocity_mps,
+            }
+        };
+        let far = lq::design(model, to, &at_gap(2e-3), &settings.far, dt).map_err(|source| {
+            DesignError::Lq {
+                to,
+                stage: "far",
+                source,
+            }
+        })?;
+        let near = lq::design(
+            model,
+            to,
+            &at_gap(0.5 * settings.switch_gap_m),
+            &settings.near,
+            dt,
+        )
+        .map_err(|source| DesignError::Lq {
+            to,
+            stage: "near",
+            source,
+        })?;
+        Ok((far, near))
+    }
+
     pub fn direction(&self, to: Seat) -> &DirectionDesign {
         &self.directions[direction_index(to)]
     }
 }
+
+/// Times the flight between two mid-stroke marks, where the springs alone move the armature,
+/// against the reference: a plant lighter or stiffer than the model swings faster by the
+/// ratio, and what its speed should be at each position scales with it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Pace {
+    first_s: Option<f64>,
+    ratio: Option<f64>,
+    /// The previous sample (time, position), to place a crossing between samples.
+    last: Option<(f64, f64)>,
+}
+
+impl Pace {
+    /// Feeds a measured position `s` (travel frame) at `time_s`; returns the ratio once, when
+    /// the second mark is crossed.
+    fn observe(&mut self, time_s: f64, s: f64, mark: f64, model_s: [f64; 2]) -> Option<f64> {
+        let last = self.last.replace((time_s, s));
+        if self.ratio.is_some() {
+            return None;
+        }
+        let (t_prev, s_prev) = last?;
+        // The instant between the samples at which the straight line crosses `level`.
+        let crossing = |level: f64| {
+            let w = ((level - s_prev) / (s - s_prev).max(1e-12)).clamp(0.0, 1.0);
+            t_prev + w * (time_s - t_prev)
+        };
+        match self.first_s {
+            None if s >= -mark => {
+                self.first_s = Some(crossing(-mark));
+                None
+            }
+            Some(t0) if s >= mark => {
+                let measured = crossing(mark) - t0;
+                let rho = ((model_s[1] - model_s[0]) / measured.max(1e-6)).clamp(0.8, 1.25);
+                self.ratio = Some(rho);
+                self.ratio
+            }
+            _ => None,
+        }
+    }
+
+    fn ratio(&self) -> f64 {
+        self.ratio.unwrap_or(1.0)
+    }
+}
+
+/// What one flight has shown, for the learning.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct FlightMarks {
+    /// The estimate has reached the seat.
+    arrived: bool,
+    /// The capture rule fired well off the seat (the flight stalled: short of energy).
+    captured: bool,
+    /// Estimated speed minus the pace-scaled plan's where the gap closed below the learning gap.
+    approach_error: Option<f64>,
+}
+
+/// The estimate counts as arrived on the seat this close to it [m].
+const APPROACH_GAP_M: f64 = 5e-6;
+/// A capture counts as a stall (for the learning) only this far off the seat [m].
+const CAPTURE_COUNTS_GAP_M: f64 = 20e-6;
+/// Largest change of the learned flux offset in one cycle [Wb].
+const MAX_STEP_WB: f64 = 0.004;
+
+/// Commands remembered for the observer's delay line.
+const PAST_COMMANDS: usize = 4;
 
 /// Settings of a valve controller that are not the plant model.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -215,6 +340,10 @@ pub struct ControllerConfig {
     pub holding_current_a: f64,
     /// Sample rate of `step` [Hz].
     pub sample_hz: f64,
+    /// From the sample a command is computed on to the instant the driver applies it [s]
+    /// (a property of the controller's own hardware; the observer applies the voltages late by
+    /// as much). At most two samples.
+    pub command_delay_s: f64,
     /// The release is detected when the measured position is this far off the seat [m]
     /// (several times the position noise).
     pub motion_threshold_m: f64,
@@ -240,6 +369,7 @@ impl ControllerConfig {
             kind,
             holding_current_a: 0.4,
             sample_hz: 20_000.0,
+            command_delay_s: 50e-6,
             motion_threshold_m: 60e-6,
             landing_window_m: 40e-6,
             landing_samples: 4,
@@ -308,7 +438,9 @@ pub struct ValveController {
     design: Option<Arc<LqDesign>>,
     observer: Observer,
     /// The command of the last sample: what the drivers apply until the next one.
-    last_command: CoilCommand,
+    /// The commands of the last samples, newest first: what the drivers apply, after the
+    /// computation delay, over the sample that just ended.
+    past_commands: [CoilCommand; PAST_COMMANDS],
     estimate: Option<StateEstimate>,
     reference: Option<StateEstimate>,
     phase: Phase,
@@ -317,6 +449,15 @@ pub struct ValveController {
     /// Whether the position sensor has shown the armature leaving (LQ flights start at the
     /// command, before that).
     motion_seen: bool,
+    /// Pace of this flight measured mid-stroke: the model's time between the two pace marks over
+    /// the measured one (above 1: the plant swings faster than the model).
+    pace: Pace,
+    /// The learned feedforward (used when the settings learn).
+    learned: LearnedTable,
+    sampler: ErrorSampler,
+    last_error_norm_m: f64,
+    /// What this flight has shown so far, for the learning.
+    flight: FlightMarks,
     pending_release_s: Option<f64>,
     landing_count: u32,
     lost_count: u32,
@@ -333,9 +474,12 @@ impl ValveController {
         seat: Seat,
     ) -> Result<Self, DesignError> {
         let design = match config.kind {
-            ControllerKind::Lq(settings) => {
-                Some(Arc::new(LqDesign::new(&model, settings, config.sample_hz)?))
-            }
+            ControllerKind::Lq(settings) => Some(Arc::new(LqDesign::new(
+                &model,
+                settings,
+                config.sample_hz,
+                config.command_delay_s,
+            )?)),
             ControllerKind::OpenLoop(_) => None,
         };
         Ok(Self::build(config, model, seat, design))
@@ -366,13 +510,18 @@ impl ValveController {
             model,
             design,
             observer: Observer::new(model, gains, seat),
-            last_command: CoilCommand::default(),
+            past_commands: [CoilCommand::default(); PAST_COMMANDS],
             estimate: None,
             reference: None,
             phase: Phase::Holding { seat },
             current_loop: CurrentLoop::new(model.magnet.resistance_ohm, model.driver.supply_v),
             pulse_active: false,
             motion_seen: false,
+            pace: Pace::default(),
+            learned: LearnedTable::default(),
+            sampler: ErrorSampler::default(),
+            last_error_norm_m: 0.0,
+            flight: FlightMarks::default(),
             pending_release_s: None,
             landing_count: 0,
             lost_count: 0,
@@ -406,15 +555,27 @@ impl ValveController {
     pub fn step(&mut self, m: &Measurement) -> CoilCommand {
         let dt = self.dt();
         if self.design.is_some() && !matches!(self.phase, Phase::Holding { .. }) {
-            let (vu, vl) = (
-                self.last_command.voltage_upper_v,
-                self.last_command.voltage_lower_v,
-            );
-            self.observer.update(vu, vl, m.position_m, dt);
+            let (vu, vl) = self.applied_voltages();
+            let currents = Some((m.current_upper_a, m.current_lower_a));
+            self.observer.update(vu, vl, m.position_m, currents, dt);
         }
         let cmd = self.control(m);
-        self.last_command = cmd;
+        self.past_commands.copy_within(0..PAST_COMMANDS - 1, 1);
+        self.past_commands[0] = cmd;
         cmd
+    }
+
+    /// Mean coil voltages over the sample that just ended: the commands issued
+    /// `command_delay_s` earlier (interpolated between samples for a fractional delay).
+    fn applied_voltages(&self) -> (f64, f64) {
+        let lag = (self.config.command_delay_s * self.config.sample_hz).max(0.0);
+        let n = (lag.floor() as usize).min(PAST_COMMANDS - 2);
+        let f = (lag - n as f64).clamp(0.0, 1.0);
+        let (a, b) = (self.past_commands[n], self.past_commands[n + 1]);
+        (
+            (1.0 - f) * a.voltage_upper_v + f * b.voltage_upper_v,
+            (1.0 - f) * a.voltage_lower_v + f * b.voltage_lower_v,
+        )
     }
 
     fn control(&mut self, m: &Measurement) -> CoilCommand {
@@ -445,6 +606,10 @@ impl ValveController {
                                 motion_start_s: m.time_s,
                             };
                             self.motion_seen = false;
+                            self.pace = Pace::default();
+                            self.sampler = ErrorSampler::default();
+                            self.flight = FlightMarks::default();
+                            self.observer.set_mass(self.model.mechanical.mass_kg);
                             self.landing_count = 0;
                         }
                         return self.control(m);
@@ -504,6 +669,18 @@ impl ValveController {
                     self.log.motion_start_s =
                         m.time_s - self.time_to_travel(to, self.config.motion_threshold_m);
                 }
+                if let (ControllerKind::Lq(settings), Some(design)) =
+                    (self.config.kind, self.design.as_ref())
+                {
+                    let s = to.direction() * m.position_m;
+                    let marks = design.direction(to).pace_marks_s;
+                    if let Some(rho) = self.pace.observe(m.time_s, s, settings.pace_mark_m, marks) {
+                        // The springs and the mass set the mid-stroke pace; attribute the
+                        // difference to the mass (the magnet's force per unit mass follows it).
+                        self.observer
+                            .set_mass(self.model.mechanical.mass_kg / (rho * rho));
+                    }
+                }
                 // Landed: for an observer-based flight, the estimate rests on the seat (its model
                 // touched and the sensor agrees); otherwise the measured position is at the seat.
                 let gap = if self.design.is_some() {
@@ -527,6 +704,7 @@ impl ValveController {
                     return self.control(m);
                 }
                 if tau > self.config.flight_timeout_s {
+                    self.learn(to, false);
                     self.log.failed = true;
                     self.phase = Phase::Recovering {
                         to,
@@ -544,7 +722,7 @@ impl ValveController {
                             0.0
                         }
                     }
-                    ControllerKind::Lq(settings) => self.lq_voltage(to, tau, &settings),
+                    ControllerKind::Lq(settings) => self.lq_voltage(to, &settings),
                 };
                 CoilCommand::default()
                     .with(from, release_v)
@@ -586,71 +764,81 @@ impl ValveController {
 
     /// Two-stage LQ: feedforward of the planned voltage plus state feedback on the error of
     /// the observer's estimate from the reference, far or near gains by the estimated gap.
-    fn lq_voltage(&mut self, to: Seat, tau: f64, settings: &LqSettings) -> f64 {
+    fn lq_voltage(&mut self, to: Seat, settings: &LqSettings) -> f64 {
         let Some(design) = self.design.as_ref() else {
             return 0.0;
         };
         let dir = design.direction(to);
         let d = to.direction();
         let z0 = self.model.mechanical.half_travel_m;
+        let vs = self.model.driver.supply_v;
+        let r_coil = self.model.magnet.resistance_ohm;
         let est = self.observer.state();
         let s_hat = d * est.position_m;
-        // Far from the seat the plan runs on time from the command (the flux must be built on
-        // schedule whatever the armature does); near the seat the reference is looked up where
-        // the armature is, not where the clock says, so a plant a little faster or slower than
-        // the model lands on the same flux-versus-gap curve.
         let v_hat = d * est.velocity_mps;
         let i_hat = est.current(to);
         let gap_hat = z0 - s_hat;
         let near = gap_hat < settings.switch_gap_m;
-        let travelled = s_hat + z0;
         let gains = if near { &dir.near } else { &dir.far };
-        let u = if self.motion_seen && travelled > settings.position_indexed_after_m {
-            // Position-indexed: the reference is where the armature is, not where the clock
-            // says, so a plant faster or slower than the model meets the same flux-versus-gap
-            // curve. The flux schedule then runs at the armature's pace: dlambda/dt =
-            // (dlambda_ref/ds) v, and the position error is zero by construction.
-            let r = dir.reference.at_position(s_hat);
-            let ds = 20e-6;
-            let dl_ds = (dir.reference.at_position(s_hat + ds).flux_wb
-                - dir.reference.at_position(s_hat - ds).flux_wb)
-                / (2.0 * ds);
-            let ff = self.model.magnet.resistance_ohm * i_hat + dl_ds * v_hat.max(0.0);
-            let e_v = v_hat - r.velocity_mps;
-            let e_l = est.flux(to) - r.flux_wb;
-            self.reference = Some(StateEstimate {
-                position_m: d * r.position_m,
-                velocity_mps: d * r.velocity_mps,
-                current_a: r.current_a,
-            });
-            let u = ff - (gains.k[1] * e_v + gains.k[2] * e_l);
-            if near && v_hat < settings.capture_velocity_mps {
-                // Stalling short of the seat: the magnet out-pulls the springs this close, so
-                // the full supply brings the armature in at a low speed instead of losing it.
-                self.model.driver.supply_v
-            } else {
-                u
-            }
+        // Everything is looked up by position, nothing by the clock: a plant that swings faster
+        // or slower than the model meets the same flux at the same place. The speed is compared
+        // with the model's flight at the same position, scaled by the pace measured mid-stroke.
+        let r = dir.reference.at_position(s_hat);
+        let v_ref = self.pace.ratio() * r.velocity_mps;
+        if gap_hat <= APPROACH_GAP_M {
+            self.flight.arrived = true;
+        }
+        if gap_hat <= LEARNING_GAP_M && !self.flight.arrived && self.flight.approach_error.is_none()
+        {
+            self.flight.approach_error = Some(v_hat - v_ref);
+        }
+        if self.motion_seen {
+            let dt = 1.0 / self.config.sample_hz;
+            self.sampler
+                .observe(&dir.learning, z0, dt, s_hat, v_hat, v_ref);
+        }
+        let learned = if settings.learning {
+            self.learned.direction(to).flux_offset_wb
         } else {
-            let r = *dir.reference.at(tau);
-            let e = [
-                s_hat - r.position_m,
-                v_hat - r.velocity_mps,
-                est.flux(to) - r.flux_wb,
-            ];
-            self.reference = Some(StateEstimate {
-                position_m: d * r.position_m,
-                velocity_mps: d * r.velocity_mps,
-                current_a: r.current_a,
-            });
-            r.voltage_v - (gains.k[0] * e[0] + gains.k[1] * e[1] + gains.k[2] * e[2])
+            0.0
         };
+        // The flux the model flew where the armature will be when this command acts (one
+        // computation delay and half a sample on), and its slope along the travel: d lambda/dt
+        // = (d lambda/ds) v keeps the flux on its curve at the armature's own pace.
+        let lead = self.config.command_delay_s + 0.5 / self.config.sample_hz;
+        let s_ahead = (s_hat + v_hat * lead).min(z0);
+        let ds = 10e-6;
+        let flux_ref = dir.reference.at_position(s_ahead).flux_wb + learned;
+        let slope = if s_ahead > dir.reference.samples()[0].position_m + ds {
+            (dir.reference.at_position(s_ahead + ds).flux_wb
+                - dir.reference.at_position(s_ahead - ds).flux_wb)
+                / (2.0 * ds)
+        } else {
+            0.0
+        };
+        let e_flux = est.flux(to) - flux_ref;
+        let e_v = if self.motion_seen { v_hat - v_ref } else { 0.0 };
+        let mut u =
+            r_coil * i_hat + slope * v_hat.max(0.0) - gains.k[2] * e_flux - gains.k[1] * e_v;
+        if near && self.motion_seen && v_hat < settings.capture_velocity_mps {
+            if !self.flight.arrived && gap_hat > CAPTURE_COUNTS_GAP_M {
+                self.flight.captured = true;
+            }
+            // Stalling short of the seat: the magnet out-pulls the springs this close, so the
+            // full supply brings the armature in instead of losing it.
+            u = vs;
+        }
+        self.reference = Some(StateEstimate {
+            position_m: d * s_hat,
+            velocity_mps: d * v_ref,
+            current_a: r.current_a,
+        });
         self.estimate = Some(StateEstimate {
             position_m: est.position_m,
             velocity_mps: est.velocity_mps,
             current_a: i_hat,
         });
-        u.clamp(-self.model.driver.supply_v, self.model.driver.supply_v)
+        u.clamp(-vs, vs)
     }
 
     /// The observer's full state (fluxes included), for diagnostics and plots.
@@ -676,7 +864,57 @@ impl ValveController {
 
     /// Learning progress, if this controller learns.
     pub fn learning(&self) -> Option<LearningStatus> {
-        None
+        match self.config.kind {
+            ControllerKind::Lq(s) if s.learning => Some(LearningStatus {
+                cycles: [
+                    self.learned.towards_upper.cycles,
+                    self.learned.towards_lower.cycles,
+                ],
+                last_error_norm_m: self.last_error_norm_m,
+            }),
+            _ => None,
+        }
+    }
+
+    /// The learned feedforward, to save (it survives a restart when loaded back).
+    pub fn learned_table(&self) -> &LearnedTable {
+        &self.learned
+    }
+
+    /// Loads a learned feedforward (validated: version and range).
+    pub fn set_learned_table(
+        &mut self,
+        table: LearnedTable,
+    ) -> Result<(), crate::learning::LearnedTableError> {
+        table.validate()?;
+        self.learned = table;
+        Ok(())
+    }
+
+    /// The end of a flight towards `to`: the weighted lag of the last millimetre (reported),
+    /// and, when learning, the flux offset moved against the approach-speed error by the
+    /// model's sensitivity. A flight that stalled and had to be captured, or never came near,
+    /// was short of energy whatever its speed said.
+    fn learn(&mut self, to: Seat, landed: bool) {
+        let (ControllerKind::Lq(settings), Some(design)) = (self.config.kind, self.design.as_ref())
+        else {
+            return;
+        };
+        let grid = design.direction(to).learning;
+        self.last_error_norm_m = self.sampler.finish(&grid, landed);
+        let speed_error = match self.flight.approach_error {
+            Some(e) if landed && !self.flight.captured => e,
+            _ => -grid.approach_speed_mps.max(0.1),
+        };
+        if !settings.learning || grid.approach_sensitivity_mps_per_wb <= 1e-9 {
+            return;
+        }
+        let d = self.learned.direction_mut(to);
+        let step = (settings.learning_gain * speed_error / grid.approach_sensitivity_mps_per_wb)
+            .clamp(-MAX_STEP_WB, MAX_STEP_WB);
+        d.flux_offset_wb = (d.flux_offset_wb - step).clamp(-MAX_OFFSET_WB, MAX_OFFSET_WB);
+        d.cycles += 1;
+        d.last_error_norm_m = self.last_error_norm_m;
     }
 
     /// Counts the samples the armature is measured off `seat` by more than the lost distance;
@@ -698,6 +936,9 @@ impl ValveController {
     /// Touchdown on `seat` at `now_s`: on to the landing phase (the log is finished when the
     /// landing has settled into holding).
     fn finish(&mut self, seat: Seat, now_s: f64) {
+        if matches!(self.phase, Phase::Flight { .. }) {
+            self.learn(seat, true);
+        }
         self.phase = Phase::Landing {
             seat,
             since_s: now_s,

@@ -14,6 +14,10 @@ pub const FRICTION_SMOOTHING_MPS: f64 = 1e-3;
 pub const REST_VELOCITY_MPS: f64 = 0.01;
 /// Event times are located to this precision [s].
 pub const EVENT_TIME_TOLERANCE_S: f64 = 1e-12;
+/// Below this step the adaptive method stops cutting and crosses with a fixed step [s].
+pub const MIN_ADAPTIVE_STEP_S: f64 = 1e-10;
+/// The fixed RK4 step that crosses a discontinuity the error control cannot pass [s].
+pub const FALLBACK_STEP_S: f64 = 1e-7;
 
 /// One of the two seats (pole faces) that end the travel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -369,12 +373,21 @@ impl Actuator {
             } else {
                 (0.9 * norm.powf(-0.2)).clamp(0.2, 5.0)
             };
-            if norm <= 1.0 || h <= 1e-12 {
+            if norm <= 1.0 {
                 // Only grow the proposal when this step was not cut short by the interval end.
                 if h < remaining || factor < 1.0 {
                     self.adaptive_step_s = (h * factor).min(max_step);
                 }
                 return (h, y5);
+            }
+            if h <= MIN_ADAPTIVE_STEP_S {
+                // The error does not fall with the step: the state sits on a discontinuity of
+                // the right-hand side (the saturation onset i_x of chi2, held there by a current
+                // loop). Error control cannot pass it; cross with one fixed RK4 step, whose
+                // error is bounded by the jump, instead of crawling at the floor.
+                let h = FALLBACK_STEP_S.min(remaining);
+                self.adaptive_step_s = FALLBACK_STEP_S.min(max_step);
+                return (h, rk4_step(&f, &y0, h));
             }
             self.rejected_steps += 1;
             h *= factor;
@@ -388,9 +401,12 @@ impl Actuator {
         let t0 = self.state.time_s;
         match self.state.contact {
             Contact::Free => {
-                let crossed = if y1[0] >= z0 {
+                // Strictly beyond the seat: an armature that has just left it and has not yet
+                // moved by one rounding unit is not touching it again (otherwise a departure
+                // and a zero-speed touch at the same instant repeat without end).
+                let crossed = if y1[0] > z0 {
                     Some(Seat::Upper)
-                } else if y1[0] <= -z0 {
+                } else if y1[0] < -z0 {
                     Some(Seat::Lower)
                 } else {
                     None

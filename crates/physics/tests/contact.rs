@@ -133,3 +133,43 @@ fn landing_with_restitution_rebounds_then_comes_to_rest() {
     assert!(!touches.last().unwrap().2, "the last touch rests");
     assert_eq!(a.state.contact, Contact::Seated(Seat::Lower));
 }
+
+#[test]
+fn a_release_with_steps_too_short_to_move_the_armature_still_leaves_the_seat() {
+    // Found in a closed-loop run: the adaptive method at a step so short (1e-10 s) that the
+    // departing armature moved less than one rounding unit of its position; the departure and a
+    // zero-speed touch then alternated at one instant without end. The armature must leave.
+    let p = ActuatorParams::default();
+    // 0.109 A on the lower seat no longer holds against the springs (motion starts near 0.110 A).
+    let state = ActuatorState::held(&p, Seat::Lower, 0.1090);
+    let method = Method::DormandPrince {
+        tolerance: 1e-9,
+        max_step_s: 1e-10,
+    };
+    // On a thread, so that a regression fails the test instead of hanging it.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut a = Actuator::new(p, state, method);
+        let events = a.advance(
+            2e-6,
+            &PlantInput::default().with_voltage(Seat::Lower, -180.0),
+        );
+        let _ = tx.send((a, events));
+    });
+    let (a, events) = rx
+        .recv_timeout(std::time::Duration::from_secs(20))
+        .expect("advance(2 us) did not finish: the departure loops at one instant");
+    assert!(
+        events.iter().any(|e| matches!(
+            e,
+            SeatEvent::Depart {
+                seat: Seat::Lower,
+                ..
+            }
+        )),
+        "{events:?}"
+    );
+    assert_eq!(a.state.contact, Contact::Free);
+    assert!((a.state.time_s - 2e-6).abs() < 1e-15);
+    assert!(a.state.position_m > -4e-3, "it moved off the seat");
+}

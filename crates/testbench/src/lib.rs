@@ -19,7 +19,7 @@ pub mod scenario;
 pub mod seeds;
 pub mod stats;
 
-pub use camless_control::{OpenLoopCatch, StateEstimate};
+pub use camless_control::{LearnedTable, OpenLoopCatch, StateEstimate};
 pub use runner::{
     run, run_many, run_traced, warmup_cycles, ControllerChoice, Direction, Failures, RunError,
     RunOptions, RunResult, Session, Testbench, TraceSample, TransitionOutcome, TransitionTrace,

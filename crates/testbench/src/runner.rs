@@ -87,12 +87,15 @@ pub struct Testbench<'a> {
 
 impl<'a> Testbench<'a> {
     pub fn new(scenario: &'a Scenario, controller: ControllerChoice) -> Result<Self, RunError> {
-        let config = controller.config();
+        let mut config = controller.config();
+        // The controller knows its own computation delay (its hardware), not the plant.
+        config.command_delay_s = scenario.control_delay_us * 1e-6;
         let design = match config.kind {
             ControllerKind::Lq(settings) => Some(Arc::new(LqDesign::new(
                 &scenario.model,
                 settings,
                 config.sample_hz,
+                config.command_delay_s,
             )?)),
             _ => None,
         };
@@ -398,6 +401,11 @@ impl<'a> Session<'a> {
     /// The controller (for its learning status, estimates, phase).
     pub fn controller(&self) -> &ValveController {
         &self.ctrl
+    }
+
+    /// The controller, to load a learned table into it.
+    pub fn controller_mut(&mut self) -> &mut ValveController {
+        &mut self.ctrl
     }
 
     /// The true plant parameters of this run.
