@@ -501,3 +501,29 @@ fn the_global_params_file_is_the_base_of_plant_and_model() {
     ]);
     assert!(out.contains("actuator") && out.contains("r.toml"), "{out}");
 }
+
+#[test]
+fn the_learned_table_is_saved_and_a_later_run_goes_on_from_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let table = dir.path().join("learned.toml");
+    let t = table.to_str().unwrap();
+    let first = ok(&["valve", "learn", "--cycles", "2", "--learned", t]);
+    assert!(!first.contains("loaded"), "nothing to load yet: {first}");
+    let text = std::fs::read_to_string(&table).unwrap();
+    assert!(
+        text.contains("version = 1") && text.contains("[towards_lower]"),
+        "{text}"
+    );
+    assert!(text.contains("cycles = 2"), "{text}");
+    let second = ok(&["valve", "learn", "--cycles", "1", "--learned", t]);
+    assert!(
+        second.contains("loaded: 2 cycles learned before"),
+        "{second}"
+    );
+    let text = std::fs::read_to_string(&table).unwrap();
+    assert!(text.contains("cycles = 3"), "{text}");
+
+    std::fs::write(&table, "version = 7\n").unwrap();
+    let err = fails(&["valve", "learn", "--cycles", "1", "--learned", t], 1);
+    assert!(err.contains(t), "{err}");
+}

@@ -1,0 +1,47 @@
+//! What the closed-loop controllers achieve on the paper scenario (5 um position noise, +-5 %
+//! plant spread, 180 V, 50 us computation delay), seeded and deterministic. These pin what holds
+//! today; docs/control.md says how far that is from the targets.
+#![allow(clippy::unwrap_used)]
+
+use camless_testbench::{run_many, ControllerChoice, Direction, RunOptions, Scenario, Summary};
+
+fn summary(c: ControllerChoice, runs: std::ops::Range<u64>, direction: Direction) -> Summary {
+    let options = RunOptions {
+        direction,
+        ..RunOptions::default()
+    };
+    Summary::of(&run_many(&Scenario::paper(), &c, runs, &options).unwrap())
+}
+
+#[test]
+fn lq_lands_every_one_of_50_spread_plants_and_releases_fast() {
+    let s = summary(ControllerChoice::Lq, 0..50, Direction::Opening);
+    assert_eq!(s.failures, 0, "{s:?}");
+    let t = s.transition_ms.mean.unwrap();
+    assert!(t < 3.7, "mean transition {t} ms");
+    let v = s.contact_velocity_mps.mean.unwrap();
+    assert!(v < 0.4, "mean contact velocity {v} m/s");
+    // The reverse pulse, as long as the measured holding current takes to reach zero, releases
+    // well inside the paper's 1.5 ms (P6) on every plant.
+    let delay = s.release_delay_ms.max.unwrap();
+    assert!(delay <= 1.5, "release delay {delay} ms");
+}
+
+#[test]
+fn lq_closes_too() {
+    let s = summary(ControllerChoice::Lq, 0..20, Direction::Closing);
+    assert_eq!(s.failures, 0, "{s:?}");
+    assert!(s.transition_ms.mean.unwrap() < 3.7, "{s:?}");
+}
+
+#[test]
+fn learning_lowers_the_contact_velocity_on_the_same_plants() {
+    let runs = 0..20;
+    let lq = summary(ControllerChoice::Lq, runs.clone(), Direction::Opening);
+    let learn = summary(ControllerChoice::LqLearn, runs, Direction::Opening);
+    let (a, b) = (
+        lq.contact_velocity_mps.mean.unwrap(),
+        learn.contact_velocity_mps.mean.unwrap(),
+    );
+    assert!(b < 0.85 * a, "lq {a} m/s, lq-learn after warm-up {b} m/s");
+}
