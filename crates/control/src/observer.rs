@@ -148,6 +148,13 @@ impl Observer {
         self.refresh();
     }
 
+    /// Restarts free at `position_m` with `velocity_mps`, both coils without flux.
+    pub fn reset_at(&mut self, position_m: f64, velocity_mps: f64) {
+        self.y = [position_m, velocity_mps, 0.0, 0.0];
+        self.disturbance = 0.0;
+        self.refresh();
+    }
+
     /// Sets the armature mass the observer's model uses [kg] (the controller adapts it to the
     /// pace it measures in flight).
     pub fn set_mass(&mut self, mass_kg: f64) {

@@ -329,6 +329,15 @@ const CAPTURE_COUNTS_GAP_M: f64 = 20e-6;
 /// Largest change of the learned flux offset in one cycle [Wb].
 const MAX_STEP_WB: f64 = 0.004;
 
+/// Start-up: current of the upper coil that pulls the armature in from neutral [A]: at 20 A
+/// the magnet's force exceeds the springs' at every gap of the travel (497 N against 0 at
+/// neutral, 889 N against 316 N at 3 mm, saturated F_max against 1264 N on the seat).
+const START_UP_PULL_A: f64 = 20.0;
+/// Start-up: proportional gain of the coil current law [V/A].
+const START_UP_LOOP_V_PER_A: f64 = 400.0;
+/// A start-up that has not landed this long after it began has failed [s].
+const START_UP_TIMEOUT_S: f64 = 0.2;
+
 /// Commands remembered for the observer's delay line.
 const PAST_COMMANDS: usize = 4;
 
@@ -395,6 +404,9 @@ pub enum Phase {
     /// Touched down on `seat`: the catching coil at the landing current until the armature
     /// has settled, then holding.
     Landing { seat: Seat, since_s: f64 },
+    /// Starting up from wherever the armature rests (the neutral mid position after a power-up
+    /// or a restart): one strong pull of the upper coil onto the closed seat.
+    StartingUp { since_s: f64 },
     /// The flight did not land: holding the coil of `to` at full current to recapture.
     Recovering { to: Seat, since_s: f64 },
 }
@@ -534,6 +546,20 @@ impl ValveController {
         self.phase
     }
 
+    /// Starts up from an armature at rest at `position_m` (neutral: 0) with both coils off:
+    /// swings it up onto the closed seat and holds it there. A pending transition is dropped.
+    pub fn start_up(&mut self, now_s: f64, position_m: f64) {
+        self.pending_release_s = None;
+        self.observer.reset_at(position_m, 0.0);
+        self.phase = Phase::StartingUp { since_s: now_s };
+        self.current_loop.reset();
+        self.landing_count = 0;
+        self.log = TransitionLog {
+            command_s: now_s,
+            ..TransitionLog::default()
+        };
+    }
+
     /// Asks for a transition to the other seat, released at the first sample at or after
     /// `at_s`. Ignored unless the valve is holding.
     pub fn request_transition(&mut self, at_s: f64) {
@@ -554,7 +580,8 @@ impl ValveController {
     /// One control sample.
     pub fn step(&mut self, m: &Measurement) -> CoilCommand {
         let dt = self.dt();
-        if self.design.is_some() && !matches!(self.phase, Phase::Holding { .. }) {
+        let starting = matches!(self.phase, Phase::StartingUp { .. });
+        if starting || (self.design.is_some() && !matches!(self.phase, Phase::Holding { .. })) {
             let (vu, vl) = self.applied_voltages();
             let currents = Some((m.current_upper_a, m.current_lower_a));
             self.observer.update(vu, vl, m.position_m, currents, dt);
@@ -746,6 +773,42 @@ impl ValveController {
                     .current_loop
                     .step(self.config.landing_current_a, m.current(seat), dt);
                 CoilCommand::default().with(seat, v)
+            }
+            Phase::StartingUp { since_s } => {
+                let est = *self.observer.state();
+                let gap = z0 - m.position_m;
+                if gap < self.config.landing_window_m {
+                    self.landing_count += 1;
+                } else {
+                    self.landing_count = 0;
+                }
+                if self.landing_count >= self.config.landing_samples {
+                    self.log.landed_s = Some(m.time_s);
+                    self.finish(Seat::Upper, m.time_s);
+                    return self.control(m);
+                }
+                if m.time_s - since_s > START_UP_TIMEOUT_S {
+                    self.log.failed = true;
+                    self.phase = Phase::Recovering {
+                        to: Seat::Upper,
+                        since_s: m.time_s,
+                    };
+                    return self.control(m);
+                }
+                // One pull: from the neutral position the upper magnet, at a strong current,
+                // out-pulls the springs all the way (its force grows as the gap closes faster
+                // than theirs), so no swing-up is needed with this actuator; the landing is
+                // hard, once. The estimate is kept up to date for the holding that follows.
+                let _ = est;
+                let (i_upper, i_lower) = (START_UP_PULL_A, 0.0);
+                let r = self.model.magnet.resistance_ohm;
+                let current_law = |target: f64, measured: f64| {
+                    (r * target + START_UP_LOOP_V_PER_A * (target - measured)).clamp(-vs, vs)
+                };
+                CoilCommand {
+                    voltage_upper_v: current_law(i_upper, m.current_upper_a),
+                    voltage_lower_v: current_law(i_lower, m.current_lower_a),
+                }
             }
             Phase::Recovering { to, since_s } => {
                 let gap = z0 - to.direction() * m.position_m;

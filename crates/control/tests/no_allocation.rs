@@ -192,7 +192,9 @@ fn a_whole_transition_allocates_nothing(name: &str, kind: ControllerKind) {
             Phase::Releasing { .. } => 1,
             Phase::Flight { .. } => 2,
             Phase::Landing { .. } => 3,
-            Phase::Recovering { .. } => panic!("{name}: recovering at tick {}", l.tick),
+            Phase::Recovering { .. } | Phase::StartingUp { .. } => {
+                panic!("{name}: {:?} at tick {}", l.ctrl.phase(), l.tick)
+            }
         };
         ticks[k] += 1;
     }

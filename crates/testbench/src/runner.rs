@@ -403,6 +403,32 @@ impl<'a> Session<'a> {
         &self.ctrl
     }
 
+    /// Puts the armature at rest in the neutral mid position with both coils off (a power-up,
+    /// or a valve process restarted while its armature had fallen off the seat), asks the
+    /// controller to start up onto the closed seat, and runs until it holds there. Returns the
+    /// time that took [s], or `None` if it did not within `limit_s`.
+    pub fn start_up_from_neutral(&mut self, limit_s: f64) -> Option<f64> {
+        let t0 = self.plant.state.time_s;
+        self.plant.state = ActuatorState {
+            time_s: t0,
+            ..ActuatorState::free(0.0, 0.0)
+        };
+        self.pending.clear();
+        self.active = CoilCommand::default();
+        self.ctrl.start_up(t0, 0.0);
+        while self.plant.state.time_s < t0 + limit_s {
+            if let Phase::Holding { seat: Seat::Upper } = self.ctrl.phase() {
+                if self.plant.state.contact == Contact::Seated(Seat::Upper) {
+                    self.seat = Seat::Upper;
+                    return Some(self.plant.state.time_s - t0);
+                }
+            }
+            let t = self.plant.state.time_s + 0.5e-3;
+            self.advance_until(t, None, None);
+        }
+        None
+    }
+
     /// The controller, to load a learned table into it.
     pub fn controller_mut(&mut self) -> &mut ValveController {
         &mut self.ctrl

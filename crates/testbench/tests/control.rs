@@ -3,7 +3,10 @@
 //! today; docs/control.md says how far that is from the targets.
 #![allow(clippy::unwrap_used)]
 
-use camless_testbench::{run_many, ControllerChoice, Direction, RunOptions, Scenario, Summary};
+use camless_control::Seat;
+use camless_testbench::{
+    run_many, ControllerChoice, Direction, RunOptions, Scenario, Summary, Testbench,
+};
 
 fn summary(c: ControllerChoice, runs: std::ops::Range<u64>, direction: Direction) -> Summary {
     let options = RunOptions {
@@ -44,4 +47,30 @@ fn learning_lowers_the_contact_velocity_on_the_same_plants() {
         learn.contact_velocity_mps.mean.unwrap(),
     );
     assert!(b < 0.85 * a, "lq {a} m/s, lq-learn after warm-up {b} m/s");
+}
+
+#[test]
+fn starts_up_from_neutral_onto_the_closed_seat_and_then_works() {
+    let scenario = Scenario::paper();
+    for (choice, run) in [
+        (ControllerChoice::Lq, 0),
+        (ControllerChoice::Lq, 3),
+        (ControllerChoice::OpenLoop(Default::default()), 1),
+    ] {
+        let bench = Testbench::new(&scenario, choice).unwrap();
+        let mut session = bench
+            .session(run, RunOptions::default().method, Seat::Lower)
+            .unwrap();
+        let took = session.start_up_from_neutral(0.2);
+        let took = took.unwrap_or_else(|| panic!("{} run {run}: no start-up", choice.name()));
+        assert!(
+            took < 0.1,
+            "{} run {run}: start-up took {took} s",
+            choice.name()
+        );
+        assert_eq!(session.seat(), Seat::Upper);
+        // And the valve opens from there.
+        let o = session.transition(None);
+        assert!(!o.failures.any(), "{} run {run}: {o:?}", choice.name());
+    }
 }
