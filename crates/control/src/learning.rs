@@ -2,13 +2,15 @@
 //!
 //! What the feedback cannot see within one flight (a plant a few percent off the model, the
 //! observer's small velocity bias, the drag of a slightly different coil) repeats from cycle to
-//! cycle. After every transition the learning samples the measured position at
-//! [`LEARNING_SAMPLES`] instants spread over the last millimetre of the reference's travel
-//! (counted from the instant the armature itself entered that millimetre), weights the position
-//! errors towards the seat, and moves a flux offset of the catching schedule against the
-//! weighted error: an armature behind the reference gets more flux next time, one ahead less.
-//! The gain is the inverse of the model's own sensitivity of that error to the offset, so a
-//! plant like the model converges in a few cycles.
+//! cycle. After every transition the learning takes the approach speed the position sensor saw
+//! through the band [`APPROACH_BAND_M`] before the seat (a least-squares fit, free of the model)
+//! and moves a flux offset of the catching schedule against its error from the target: an
+//! armature that came in too fast gets less flux next time, one that stalled and had to be
+//! captured more. The gain is the inverse of the model's own sensitivity of that speed to the
+//! offset, so a plant like the model converges in a few cycles.
+//!
+//! The paper's error, the position lag behind the reference over the last millimetre weighted
+//! towards the seat ([`ErrorSampler`]), is computed and reported alongside.
 //!
 //! What is learned is a small table per direction ([`LearnedTable`]), serialisable so that it
 //! survives a restart of the valve process.
@@ -16,13 +18,72 @@
 use crate::Seat;
 use serde::{Deserialize, Serialize};
 
-/// Position samples of the learning error in the last millimetre.
-pub const LEARNING_SAMPLES: usize = 20;
+/// The weight of the lag rises from 1 at the window's far edge to this at the seat.
+pub const LAG_WEIGHT_AT_SEAT: f64 = 20.0;
 
-/// The learning compares the approach speed with the plan's where the gap closes below this
-/// [m]: close enough that the speed decides the landing, far enough that the magnet's last
-/// pull has not yet acted.
-pub const LEARNING_GAP_M: f64 = 30e-6;
+/// The approach is timed by the position sensor over this band of gaps, far from and near the
+/// seat [m]: the least-squares slope of the measured positions there is the speed the landing
+/// is decided with, free of any model (unlike the observer's estimate).
+pub const APPROACH_BAND_M: (f64, f64) = (100e-6, 10e-6);
+
+/// Samples the approach band can hold (a slow approach takes many).
+pub const APPROACH_CAPACITY: usize = 64;
+
+/// Fits the approach speed through the position samples of one flight in the approach band.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ApproachFit {
+    t: [f64; APPROACH_CAPACITY],
+    s: [f64; APPROACH_CAPACITY],
+    len: usize,
+    closed: bool,
+}
+
+impl Default for ApproachFit {
+    fn default() -> Self {
+        Self {
+            t: [0.0; APPROACH_CAPACITY],
+            s: [0.0; APPROACH_CAPACITY],
+            len: 0,
+            closed: false,
+        }
+    }
+}
+
+impl ApproachFit {
+    /// Feeds a measured position `s` (travel frame, seat at `z0`) at `time_s`. The band closes
+    /// for good once a sample is nearer than its near edge.
+    pub fn observe(&mut self, z0: f64, time_s: f64, s: f64) {
+        if self.closed {
+            return;
+        }
+        let gap = z0 - s;
+        if gap < APPROACH_BAND_M.1 {
+            self.closed = true;
+        } else if gap <= APPROACH_BAND_M.0 && self.len < APPROACH_CAPACITY {
+            self.t[self.len] = time_s;
+            self.s[self.len] = s;
+            self.len += 1;
+        }
+    }
+
+    /// The least-squares speed through the samples [m/s], if there are at least three and the
+    /// armature went on through the band.
+    pub fn speed(&self) -> Option<f64> {
+        if self.len < 3 || !self.closed {
+            return None;
+        }
+        let n = self.len as f64;
+        let (t, s) = (&self.t[..self.len], &self.s[..self.len]);
+        let tm = t.iter().sum::<f64>() / n;
+        let sm = s.iter().sum::<f64>() / n;
+        let (mut num, mut den) = (0.0, 0.0);
+        for (ti, si) in t.iter().zip(s) {
+            num += (ti - tm) * (si - sm);
+            den += (ti - tm) * (ti - tm);
+        }
+        (den > 0.0).then(|| num / den)
+    }
+}
 
 /// Version of the [`LearnedTable`] layout; a table of another version is refused.
 pub const LEARNED_TABLE_VERSION: u32 = 1;
@@ -37,10 +98,10 @@ pub struct LearningGrid {
     /// Weighted-error change per unit of flux offset in the model [m/Wb] (negative: more flux
     /// runs ahead).
     pub sensitivity_m_per_wb: f64,
-    /// Change of the speed at the learning gap per unit of flux offset in the model
+    /// Change of the approach speed through the band per unit of flux offset in the model
     /// [m/s per Wb].
     pub approach_sensitivity_mps_per_wb: f64,
-    /// The plan's speed at the learning gap [m/s].
+    /// The plan's approach speed through the band [m/s].
     pub approach_speed_mps: f64,
 }
 
@@ -162,7 +223,7 @@ impl ErrorSampler {
         if into < 0.0 {
             return;
         }
-        let w = 1.0 + (LEARNING_SAMPLES - 1) as f64 * (into / grid.window_m).min(1.0);
+        let w = 1.0 + (LAG_WEIGHT_AT_SEAT - 1.0) * (into / grid.window_m).min(1.0);
         self.lag_m += w * (reference_speed - speed) * dt_s;
         self.weights += w * dt_s;
         self.samples += 1;

@@ -16,7 +16,7 @@
 //! the contact velocity asked for. The forward flight, sampled, is the reference of the
 //! feedback (speed against position) and the time base of the learning.
 
-use crate::learning::{ErrorSampler, LearningGrid, LEARNING_GAP_M};
+use crate::learning::{ApproachFit, ErrorSampler, LearningGrid};
 use camless_physics::actuator::PlantInput;
 use camless_physics::identify::blocked_flux_linkage;
 use camless_physics::{
@@ -492,9 +492,26 @@ impl Reference {
         }
         let e = sampler.finish(&grid, landed);
         // The speed where the flight passes the learning gap, raised against planned.
-        let s_l = z0 - LEARNING_GAP_M;
-        let v_plan = self.at_position(s_l).velocity_mps;
-        let v_raised = trace.iter().find(|p| p.1 >= s_l).map_or(v_plan, |p| p.2);
+        // The approach speed the position sensor would see, planned and raised, fitted the
+        // same way as in flight (samples at the controller's rate).
+        let band_speed = |samples: &mut dyn Iterator<Item = (f64, f64)>| {
+            let mut fit = ApproachFit::default();
+            for (time, s) in samples {
+                fit.observe(z0, time, s);
+            }
+            fit.speed()
+        };
+        let every = (self.dt_s / 1e-6).round().max(1.0) as usize;
+        let v_plan = band_speed(
+            &mut self
+                .samples()
+                .iter()
+                .enumerate()
+                .map(|(k, r)| (k as f64 * self.dt_s, r.position_m)),
+        )
+        .unwrap_or(self.contact_velocity_mps);
+        let v_raised =
+            band_speed(&mut trace.iter().step_by(every).map(|p| (p.0, p.1))).unwrap_or(v_plan);
         LearningGrid {
             sensitivity_m_per_wb: e / delta,
             approach_sensitivity_mps_per_wb: (v_raised - v_plan) / delta,

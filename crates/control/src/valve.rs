@@ -2,7 +2,7 @@
 //! holding -> release (reverse pulse) -> flight (catch law) -> landing -> holding on the other seat.
 
 use crate::holding::CurrentLoop;
-use crate::learning::{ErrorSampler, LearnedTable, LearningGrid, LEARNING_GAP_M, MAX_OFFSET_WB};
+use crate::learning::{ApproachFit, ErrorSampler, LearnedTable, LearningGrid, MAX_OFFSET_WB};
 use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
 use crate::reference::{FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE};
@@ -57,6 +57,8 @@ pub struct LqSettings {
     pub learning_window_m: f64,
     /// Fraction of the model-predicted correction applied per cycle.
     pub learning_gain: f64,
+    /// Approach speed through the band the learning aims at [m/s].
+    pub learning_target_mps: f64,
 }
 
 impl Default for LqSettings {
@@ -81,7 +83,8 @@ impl Default for LqSettings {
             observer: ObserverGains::default(),
             learning: false,
             learning_window_m: 1.0e-3,
-            learning_gain: 0.4,
+            learning_gain: 0.6,
+            learning_target_mps: 0.1,
         }
     }
 }
@@ -318,8 +321,8 @@ struct FlightMarks {
     arrived: bool,
     /// The capture rule fired well off the seat (the flight stalled: short of energy).
     captured: bool,
-    /// Estimated speed minus the pace-scaled plan's where the gap closed below the learning gap.
-    approach_error: Option<f64>,
+    /// The approach speed through the band, from the position sensor.
+    approach: ApproachFit,
 }
 
 /// The estimate counts as arrived on the seat this close to it [m].
@@ -700,6 +703,7 @@ impl ValveController {
                     (self.config.kind, self.design.as_ref())
                 {
                     let s = to.direction() * m.position_m;
+                    self.flight.approach.observe(z0, m.time_s, s);
                     let marks = design.direction(to).pace_marks_s;
                     if let Some(rho) = self.pace.observe(m.time_s, s, settings.pace_mark_m, marks) {
                         // The springs and the mass set the mid-stroke pace; attribute the
@@ -816,10 +820,13 @@ impl ValveController {
                     self.finish(to, m.time_s);
                     return self.control(m);
                 }
-                // Full voltage until the current is well above holding, then hold there: a
-                // strong magnet pulls the armature in from wherever it swings.
-                let target = 4.0 * self.config.holding_current_a;
-                let v = self.current_loop.step(target, m.current(to), dt);
+                // The start-up pull: at that current the magnet out-pulls the springs from
+                // anywhere in the travel, wherever the lost armature swings.
+                let r = self.model.magnet.resistance_ohm;
+                let target = START_UP_PULL_A;
+                let v =
+                    (r * target + START_UP_LOOP_V_PER_A * (target - m.current(to))).clamp(-vs, vs);
+                let _ = dt;
                 CoilCommand::default().with(to, v)
             }
         }
@@ -851,10 +858,7 @@ impl ValveController {
         if gap_hat <= APPROACH_GAP_M {
             self.flight.arrived = true;
         }
-        if gap_hat <= LEARNING_GAP_M && !self.flight.arrived && self.flight.approach_error.is_none()
-        {
-            self.flight.approach_error = Some(v_hat - v_ref);
-        }
+
         if self.motion_seen {
             let dt = 1.0 / self.config.sample_hz;
             self.sampler
@@ -965,9 +969,9 @@ impl ValveController {
         };
         let grid = design.direction(to).learning;
         self.last_error_norm_m = self.sampler.finish(&grid, landed);
-        let speed_error = match self.flight.approach_error {
-            Some(e) if landed && !self.flight.captured => e,
-            _ => -grid.approach_speed_mps.max(0.1),
+        let speed_error = match self.flight.approach.speed() {
+            Some(v) if landed && !self.flight.captured => v - settings.learning_target_mps,
+            _ => -settings.learning_target_mps.max(0.1),
         };
         if !settings.learning || grid.approach_sensitivity_mps_per_wb <= 1e-9 {
             return;
