@@ -1,15 +1,16 @@
-//! `camless valve transition|sweep|learn`: closed-loop runs of the controllers in a scenario,
-//! printed like the paper's Table 1, swept like Figs. 14-15, learned like Fig. 16. Thin over
-//! `camless-testbench`; the figures are built in `bench_figures`.
+//! `camless valve transition|sweep|learn|robustness`: closed-loop runs of the controllers in a
+//! scenario, printed like the paper's Table 1, swept like Figs. 14-15, learned like Fig. 16, and
+//! over the robustness grid of the acceptance bounds. Thin over `camless-testbench`; the figures
+//! are built in `bench_figures`.
 
 use crate::params::ParamSource;
 use crate::valve::{check_plot_path, print_json, print_rows};
 use crate::{bench_figures, usage};
 use anyhow::Context;
 use camless_testbench::{
-    run_many, run_traced, warmup_cycles, ControllerChoice, Direction, FailureCounts, LearnedTable,
-    OpenLoopCatch, RunOptions, RunResult, Scenario, Stat, Summary, Testbench, TransitionOutcome,
-    TransitionTrace,
+    grid, run_grid, run_many, run_traced, warmup_cycles, ControllerChoice, Direction,
+    FailureCounts, GridOutcome, LearnedTable, OpenLoopCatch, RunOptions, RunResult, Scenario, Stat,
+    Summary, Testbench, TransitionOutcome, TransitionTrace,
 };
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -99,6 +100,22 @@ pub struct TransitionArgs {
     /// time of every run into FILE-scatter.svg.
     #[arg(long, value_name = "FILE.svg")]
     plot: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct RobustnessArgs {
+    /// The controller tested at every grid point (open-loop: the default law, not retuned).
+    #[arg(long, value_enum)]
+    controller: ControllerArg,
+    /// Runs per grid point, each with its own plant spread and sensor noise.
+    #[arg(long, default_value_t = 20, value_name = "N")]
+    runs: u64,
+    /// The base scenario the grid departs from, its seed and the measured transition.
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Print the grid as a JSON array (one object per point) instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -805,5 +822,167 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
             sibling(path, "cycles").display()
         )?;
     }
+    Ok(())
+}
+
+/// Mean, max and p99 of a quantity at a grid point.
+#[derive(Serialize)]
+struct GridStatJson {
+    mean: Option<f64>,
+    max: Option<f64>,
+    p99: Option<f64>,
+}
+
+/// Mean and max of a quantity at a grid point.
+#[derive(Serialize)]
+struct GridTimeJson {
+    mean: Option<f64>,
+    max: Option<f64>,
+}
+
+/// One grid point of `camless valve robustness --json`.
+#[derive(Serialize)]
+struct GridPointJson<'a> {
+    point: &'a str,
+    valid: bool,
+    /// Why the point could not be run (null when valid).
+    reason: Option<&'a str>,
+    /// Whether the departure acts on the measured transition (gas: openings only).
+    acts: bool,
+    runs: Option<usize>,
+    failures: Option<usize>,
+    failures_by_kind: Option<FailureCounts>,
+    holds: bool,
+    contact_velocity_mps: GridStatJson,
+    transition_ms: GridTimeJson,
+}
+
+fn grid_json(o: &GridOutcome, direction: Direction) -> GridPointJson<'_> {
+    let s = o.summary();
+    let v = s.map(|s| s.contact_velocity_mps).unwrap_or_default();
+    let t = s.map(|s| s.transition_ms).unwrap_or_default();
+    GridPointJson {
+        point: &o.name,
+        valid: s.is_some(),
+        reason: o.invalid_reason(),
+        acts: o.departure.acts_on(direction),
+        runs: s.map(|s| s.runs),
+        failures: s.map(|s| s.failures),
+        failures_by_kind: s.map(|s| s.failures_by_kind),
+        holds: o.holds(),
+        contact_velocity_mps: GridStatJson {
+            mean: v.mean,
+            max: v.max,
+            p99: v.p99,
+        },
+        transition_ms: GridTimeJson {
+            mean: t.mean,
+            max: t.max,
+        },
+    }
+}
+
+/// "no catch 3, not held 20", or "-" without failures.
+fn failure_kinds(k: &FailureCounts) -> String {
+    let kinds: Vec<String> = [
+        ("no catch", k.no_catch),
+        ("bounce", k.bounce),
+        ("late", k.late),
+        ("not held", k.not_held),
+    ]
+    .iter()
+    .filter(|(_, n)| *n > 0)
+    .map(|(what, n)| format!("{what} {n}"))
+    .collect();
+    if kinds.is_empty() {
+        "-".to_string()
+    } else {
+        kinds.join(", ")
+    }
+}
+
+pub fn robustness(source: &ParamSource, args: &RobustnessArgs) -> anyhow::Result<()> {
+    check_runs("--runs", args.runs, 1)?;
+    let controller = controller_of(args.controller, OpenLoopCatch::default());
+    let (base, describe) = load_scenario(source, &args.world)?;
+    let options = RunOptions {
+        direction: args.world.direction.into(),
+        ..RunOptions::default()
+    };
+    let points = grid(&base);
+    let started = Instant::now();
+    let outcomes = run_grid(&points, controller, 0..args.runs, &options);
+    let elapsed = started.elapsed().as_secs_f64();
+    let total: usize = outcomes
+        .iter()
+        .filter_map(|o| o.summary())
+        .map(|s| s.runs)
+        .sum();
+    let threads = camless_testbench::threads();
+    eprintln!(
+        "{} grid points, {total} runs in {elapsed:.2} s ({:.0} runs/s on {threads} thread{})",
+        outcomes.len(),
+        total as f64 / elapsed.max(1e-9),
+        if threads == 1 { "" } else { "s" }
+    );
+    if args.json {
+        let rows: Vec<GridPointJson<'_>> = outcomes
+            .iter()
+            .map(|o| grid_json(o, options.direction))
+            .collect();
+        return print_json(&rows);
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "robustness grid, {} transition, controller {}, {} runs per point, seed {}, {} warm-up cycles; base scenario {describe}",
+        direction_name(options.direction),
+        controller.name(),
+        args.runs,
+        base.seed,
+        warmup_cycles(&base, &controller, &options),
+    )?;
+    writeln!(
+        out,
+        "  {:<24} {:>5} {:>8} {:>13} {:>12} {:>12}  {:<5}  failure kinds",
+        "grid point", "runs", "failures", "v mean [m/s]", "v max [m/s]", "t mean [ms]", "holds"
+    )?;
+    for o in &outcomes {
+        let mark = if o.departure.acts_on(options.direction) {
+            ""
+        } else {
+            " *"
+        };
+        let name = format!("{}{mark}", o.name);
+        match &o.result {
+            Ok(s) => writeln!(
+                out,
+                "  {name:<24} {:>5} {:>8} {:>13} {:>12} {:>12}  {:<5}  {}",
+                s.runs,
+                s.failures,
+                fmt_opt(s.contact_velocity_mps.mean, 3),
+                fmt_opt(s.contact_velocity_mps.max, 3),
+                fmt_opt(s.transition_ms.mean, 3),
+                if s.failures == 0 { "yes" } else { "no" },
+                failure_kinds(&s.failures_by_kind),
+            )?,
+            Err(reason) => writeln!(out, "  {name:<24} invalid: {reason}")?,
+        }
+    }
+    let held = outcomes.iter().filter(|o| o.holds()).count();
+    writeln!(
+        out,
+        "  holds at {held} of {} points (holds: valid and no failed run; the 0.1 m/s soft-landing target is not a failure)",
+        outcomes.len()
+    )?;
+    writeln!(
+        out,
+        "  each point: one departure at its bound, the base spread on top, the controller's model the base's"
+    )?;
+    let note = match options.direction {
+        Direction::Opening => "the gas points act on opening transitions only (from the command to the first touch)",
+        Direction::Closing => "* the gas points act on opening transitions only: on these closing transitions they are the base world",
+    };
+    writeln!(out, "  {note}")?;
     Ok(())
 }

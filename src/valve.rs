@@ -33,6 +33,10 @@ pub enum ValveCommand {
     Sweep(closed_loop::SweepArgs),
     /// A learning run of lq-learn: error norm and contact velocity per cycle (Fig. 16).
     Learn(closed_loop::LearnArgs),
+    /// A controller over the robustness grid: one departure of the true plant or world per
+    /// point at the acceptance bounds (mass, springs, resistance ±15 %, magnetic constants
+    /// ±10 %, 10 um noise, 160/200 V, 300 N gas), the base spread on top.
+    Robustness(closed_loop::RobustnessArgs),
 }
 
 /// Output flags shared by the experiments.
@@ -122,6 +126,7 @@ pub fn run(source: &ParamSource, cmd: &ValveCommand) -> anyhow::Result<()> {
         ValveCommand::Transition(args) => closed_loop::transition(source, args),
         ValveCommand::Sweep(args) => closed_loop::sweep(source, args),
         ValveCommand::Learn(args) => closed_loop::learn(source, args),
+        ValveCommand::Robustness(args) => closed_loop::robustness(source, args),
     }
 }
 

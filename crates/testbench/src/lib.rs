@@ -8,18 +8,22 @@
 //!   from the plant's exact seat events.
 //! - [`run`], [`run_many`]: one run (warm-up, then the measured transition) and many (rayon,
 //!   results in run order, identical for any thread count); [`Summary`] of them.
+//! - [`robustness`]: the grid of worlds at the acceptance bounds (one departure of the true
+//!   plant or world per point, the base's spread on top), [`grid`] and [`run_grid`].
 //!
 //! Pure computation: no I/O, no clock; randomness from streams seeded by scenario seed and run
 //! index ([`seeds`]), so run k is the same whatever the number of runs or threads.
 //!
 //! [`ValveController`]: camless_control::ValveController
 
+pub mod robustness;
 pub mod runner;
 pub mod scenario;
 pub mod seeds;
 pub mod stats;
 
 pub use camless_control::{LearnedTable, OpenLoopCatch, StateEstimate};
+pub use robustness::{departures, grid, run_grid, Departure, GridOutcome, GridPoint, PlantParam};
 pub use runner::{
     run, run_many, run_traced, warmup_cycles, ControllerChoice, Direction, Failures, RunError,
     RunOptions, RunResult, Session, Testbench, TraceSample, TransitionOutcome, TransitionTrace,

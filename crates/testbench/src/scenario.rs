@@ -480,7 +480,15 @@ impl Spread {
     /// k1, k2 and F_max so that F_max(0) keeps its calibrated margin over the linear force at
     /// the onset: the saturated branch stays well defined for every draw.
     pub fn apply(&self, nominal: &ActuatorParams, rng: &mut ChaCha8Rng) -> ActuatorParams {
-        let [m, ks, kb, ff, r, s1, s2, sf, sl] = self.draw(rng);
+        Self::apply_factors(nominal, self.draw(rng))
+    }
+
+    /// `nominal` with the factors `[mass, spring, damping, friction, resistance, k1, k2,
+    /// force_max, chi2_min]` (the order of the fields) applied by the rule of a drawn spread:
+    /// the saturation onset (k6, k7) follows k1, k2 and F_max. A factor of 1 leaves its
+    /// parameter as it is.
+    pub fn apply_factors(nominal: &ActuatorParams, factors: [f64; 9]) -> ActuatorParams {
+        let [m, ks, kb, ff, r, s1, s2, sf, sl] = factors;
         let mut p = *nominal;
         p.mechanical.mass_kg *= m;
         p.mechanical.spring_n_per_m *= ks;
