@@ -456,11 +456,35 @@ impl<'a> Session<'a> {
     pub fn transition(&mut self, trace: Option<&mut TransitionTrace>) -> TransitionOutcome {
         self.settle();
         let setup = self.scenario.transition;
+        let hold_end = self.plant.state.time_s + setup.hold_before_ms * 1e-3;
+        self.transition_commanded(hold_end, setup.window_ms * 1e-3, trace)
+    }
+
+    /// A transition to the other seat commanded at the first controller sample at or after
+    /// `command_s` (an engine's scheduler decides when), measured over `window_s` after the
+    /// command. Nothing waits for a failed earlier transition: the valve is where it is.
+    pub fn transition_at(&mut self, command_s: f64, window_s: f64) -> TransitionOutcome {
+        if let (Phase::Holding { seat }, Contact::Seated(s)) =
+            (self.ctrl.phase(), self.plant.state.contact)
+        {
+            if seat == s {
+                self.seat = seat;
+            }
+        }
+        self.transition_commanded(command_s, window_s, None)
+    }
+
+    fn transition_commanded(
+        &mut self,
+        not_before_s: f64,
+        window_s: f64,
+        trace: Option<&mut TransitionTrace>,
+    ) -> TransitionOutcome {
+        let setup = self.scenario.transition;
         let from = self.seat;
         let to = from.opposite();
         let direction = Direction::leaving(from);
-        let hold_end = self.plant.state.time_s + setup.hold_before_ms * 1e-3;
-        let k_cmd = (hold_end / self.tick_s - 1e-9)
+        let k_cmd = (not_before_s / self.tick_s - 1e-9)
             .ceil()
             .max(self.next_tick as f64) as u64;
         let command_s = k_cmd as f64 * self.tick_s;
@@ -468,7 +492,7 @@ impl<'a> Session<'a> {
         if let Some(t) = trace.as_deref_mut() {
             t.command_s = command_s;
             t.samples.clear();
-            let n = (TRACE_BEFORE_S + setup.window_ms * 1e-3) / MONITOR_STEP_S;
+            let n = (TRACE_BEFORE_S + window_s) / MONITOR_STEP_S;
             t.samples.reserve(n as usize + 16);
         }
         let trace_from = command_s - TRACE_BEFORE_S;
@@ -488,7 +512,7 @@ impl<'a> Session<'a> {
             max_rebound_m: 0.0,
             peak_current_a: 0.0,
         };
-        let window_end = command_s + setup.window_ms * 1e-3;
+        let window_end = command_s + window_s;
         self.advance_until(window_end, Some(&mut monitor), trace.as_deref_mut());
         if let Some(t) = trace {
             t.samples.push(self.sample());
