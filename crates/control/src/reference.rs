@@ -187,6 +187,9 @@ pub struct FluxLoop {
     pub supply_v: f64,
 }
 
+/// Gain of the loop that holds the released coil's current at zero after the pulse [V/A].
+pub const RELEASE_ZERO_V_PER_A: f64 = 400.0;
+
 /// Commands the flux loop keeps for its pipeline (the computation delay).
 pub const FLUX_LOOP_PIPELINE: usize = 4;
 
@@ -291,7 +294,14 @@ fn fly(
             flux_loop.voltage(schedule, r, z0, s, speed, flux, ic, &pipeline, 0.0, 1.0)
         };
         issued.copy_within(0..FLUX_LOOP_PIPELINE, 1);
-        issued[0] = (vc, if pulse { -vs } else { 0.0 });
+        // The releasing coil as the controller drives it: the reverse pulse, then its current
+        // held at zero.
+        let release = if pulse {
+            -vs
+        } else {
+            (-RELEASE_ZERO_V_PER_A * a.state.current(from)).clamp(-vs, vs)
+        };
+        issued[0] = (vc, release);
         let (v_catch, v_release) = issued[flux_loop.delay_samples.min(FLUX_LOOP_PIPELINE)];
         let u = PlantInput::default()
             .with_voltage(from, v_release)

@@ -5,7 +5,9 @@ use crate::holding::CurrentLoop;
 use crate::learning::{ApproachFit, ErrorSampler, LearnedTable, LearningGrid, MAX_OFFSET_WB};
 use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
-use crate::reference::{FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE};
+use crate::reference::{
+    FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE, RELEASE_ZERO_V_PER_A,
+};
 use crate::{CoilCommand, Measurement, Seat};
 use camless_physics::ActuatorParams;
 use serde::{Deserialize, Serialize};
@@ -681,7 +683,7 @@ impl ValveController {
                     self.landing_count = 0;
                     return self.control(m);
                 }
-                let release_v = if self.pulse_active { -vs } else { 0.0 };
+                let release_v = self.release_voltage(m.current(from), vs);
                 CoilCommand::default().with(from, release_v)
             }
             Phase::Flight { to, motion_start_s } => {
@@ -690,7 +692,7 @@ impl ValveController {
                     self.pulse_active = false;
                     self.log.pulse_s = m.time_s - self.log.command_s;
                 }
-                let release_v = if self.pulse_active { -vs } else { 0.0 };
+                let release_v = self.release_voltage(m.current(from), vs);
                 let tau = m.time_s - motion_start_s;
                 if !self.motion_seen
                     && z0 + to.direction() * m.position_m > self.config.motion_threshold_m
@@ -982,6 +984,18 @@ impl ValveController {
         d.flux_offset_wb = (d.flux_offset_wb - step).clamp(-MAX_OFFSET_WB, MAX_OFFSET_WB);
         d.cycles += 1;
         d.last_error_norm_m = self.last_error_norm_m;
+    }
+
+    /// The releasing coil's voltage: the reverse pulse while it lasts, then a current loop at
+    /// zero: the pulse ends a computation delay late and leaves a small negative current, which
+    /// would go on pulling the armature back (the force does not care about the sign) and decay
+    /// only through the leakage inductance.
+    fn release_voltage(&self, current: f64, vs: f64) -> f64 {
+        if self.pulse_active {
+            -vs
+        } else {
+            (-RELEASE_ZERO_V_PER_A * current).clamp(-vs, vs)
+        }
     }
 
     /// Counts the samples the armature is measured off `seat` by more than the lost distance;
