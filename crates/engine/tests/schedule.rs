@@ -1,0 +1,400 @@
+//! Scheduler: early-IVC load map, deactivation, feasibility at the current speed, the stated
+//! degradation, counters, issue ahead of time.
+#![allow(clippy::unwrap_used)]
+
+use camless_engine::{
+    deg_to_s, max_feasible_rpm, Crank, Degrade, Diagnostic, EngineConfig, EventAction, Infeasible,
+    OperatingPoint, Resolution, ScheduleError, Scheduler, ValveKind, ValveTiming,
+};
+
+fn scheduler(config: EngineConfig) -> Scheduler {
+    Scheduler::new(config, ValveTiming::default()).unwrap()
+}
+
+fn at(rpm: f64, load: f64) -> OperatingPoint {
+    OperatingPoint { rpm, load }
+}
+
+#[test]
+fn load_to_ivc_is_monotone_and_hits_its_endpoints() {
+    let c = EngineConfig::default();
+    let [lo, hi] = c.strategy.early_ivc.load_range;
+    let early = c.strategy.early_ivc.ivc_at_low_load_deg;
+    assert_eq!(c.ivc_for_load(lo), early);
+    assert_eq!(c.ivc_for_load(0.0), early);
+    assert_eq!(c.ivc_for_load(hi), c.timing.ivc_deg);
+    assert_eq!(c.ivc_for_load(1.0), c.timing.ivc_deg);
+    let mut last = f64::NEG_INFINITY;
+    for k in 0..=1000 {
+        let ivc = c.ivc_for_load(k as f64 / 1000.0);
+        assert!(ivc >= last, "non-decreasing");
+        assert!(ivc > c.timing.ivo_deg && ivc <= c.timing.ivc_deg);
+        last = ivc;
+    }
+    // Linear between the endpoints: half way in load is half way in angle.
+    let mid = c.ivc_for_load(0.5 * (lo + hi));
+    assert!((mid - 0.5 * (early + c.timing.ivc_deg)).abs() < 1e-9);
+}
+
+#[test]
+fn the_plan_follows_base_timing_and_the_load_map() {
+    let c = EngineConfig::default();
+    let s = scheduler(c.clone());
+    let plan = s.plan(3, at(1500.0, 0.6)).unwrap();
+    assert_eq!(plan.commands.len(), 16);
+    assert!(plan.diagnostics.is_empty());
+    assert_eq!(plan.issue_deg, 3.0 * 720.0 - c.strategy.lookahead_deg);
+    for cmd in &plan.commands {
+        let phase = c.phase_deg(cmd.valve.cylinder).unwrap();
+        assert_eq!(cmd.tdc_deg, 3.0 * 720.0 + phase);
+        let (open, close) = match cmd.valve.kind {
+            ValveKind::Intake => (c.timing.ivo_deg, c.ivc_for_load(0.6)),
+            ValveKind::Exhaust => (c.timing.evo_deg, c.timing.evc_deg),
+        };
+        assert!(
+            (cmd.open_deg - cmd.tdc_deg - open).abs() < 1e-9,
+            "{}",
+            cmd.valve
+        );
+        assert!(
+            (cmd.close_deg - cmd.tdc_deg - close).abs() < 1e-9,
+            "{}",
+            cmd.valve
+        );
+        assert_eq!(cmd.action, EventAction::AsRequested);
+        assert!(cmd.issue_deg < cmd.open_deg);
+        assert_eq!(cmd.gas.is_some(), cmd.valve.kind == ValveKind::Exhaust);
+    }
+    // Commands come in valve index order.
+    let idx: Vec<usize> = plan.commands.iter().map(|c| c.valve_index).collect();
+    assert_eq!(idx, (0..16).collect::<Vec<_>>());
+}
+
+#[test]
+fn deactivated_cylinders_produce_no_events() {
+    // By list: cylinder 3 always off.
+    let mut c = EngineConfig::default();
+    c.strategy.deactivation.always = vec![3];
+    let mut s = scheduler(c);
+    let plan = s.plan_cycle(0, at(1500.0, 0.6)).unwrap();
+    assert_eq!(plan.deactivated, vec![false, false, true, false]);
+    assert_eq!(plan.commands.len(), 12);
+    assert!(plan.commands.iter().all(|x| x.valve.cylinder != 3));
+    assert_eq!(plan.cylinder_load[2], 0.0);
+    assert!((plan.cylinder_load[0] - 0.8).abs() < 1e-12, "4/3 of 0.6");
+    assert_eq!(s.diagnostics().total.events, 12);
+
+    // By load threshold: cylinders 2 and 3 below 25 % load, the others carry the load.
+    let s = scheduler(EngineConfig::default());
+    let low = s.plan(0, at(1500.0, 0.2)).unwrap();
+    assert_eq!(low.deactivated, vec![false, true, true, false]);
+    assert_eq!(low.commands.len(), 8);
+    assert!(low
+        .commands
+        .iter()
+        .all(|x| x.valve.cylinder == 1 || x.valve.cylinder == 4));
+    assert!((low.cylinder_load[0] - 0.4).abs() < 1e-12);
+    let ivc = low
+        .commands
+        .iter()
+        .find(|x| x.valve.kind == ValveKind::Intake)
+        .unwrap();
+    let c = EngineConfig::default();
+    assert!((ivc.close_deg - ivc.tdc_deg - c.ivc_for_load(0.4)).abs() < 1e-9);
+    let high = s.plan(0, at(1500.0, 0.25)).unwrap();
+    assert_eq!(
+        high.commands.len(),
+        16,
+        "at the threshold every cylinder fires"
+    );
+}
+
+#[test]
+fn at_6000_rpm_events_are_infeasible_counted_and_degraded_as_documented() {
+    let c = EngineConfig::default();
+    let timing = ValveTiming::default();
+    let min_s = timing.min_event_s(c.strategy.min_dwell_ms * 1e-3);
+    assert!((min_s - 7.9e-3).abs() < 1e-15, "2 x 3.6 + 0.2 + 0.5 ms");
+    let mut s = scheduler(c.clone());
+    for cycle in 0..10 {
+        let plan = s.plan_cycle(cycle, at(6000.0, 1.0)).unwrap();
+        assert_eq!(plan.commands.len(), 16, "degraded, not dropped");
+        for cmd in &plan.commands {
+            assert_eq!(cmd.action, EventAction::Degraded, "{}", cmd.valve);
+            // The shortest feasible event: 7.9 ms = 284.4 deg at 6000 rpm.
+            assert!((deg_to_s(cmd.duration_deg(), 6000.0) - min_s).abs() < 1e-12);
+            let (open, close) = (cmd.open_deg - cmd.tdc_deg, cmd.close_deg - cmd.tdc_deg);
+            match cmd.valve.kind {
+                // hold_tdc_edge: IVO kept, IVC as early as feasible.
+                ValveKind::Intake => assert!((open - c.timing.ivo_deg).abs() < 1e-9),
+                // centred on the requested event.
+                ValveKind::Exhaust => {
+                    let mid = 0.5 * (c.timing.evo_deg + c.timing.evc_deg);
+                    assert!((0.5 * (open + close) - mid).abs() < 1e-9);
+                }
+            }
+            assert!(!cmd.clearance.interferes, "{}", cmd.valve);
+        }
+        assert_eq!(plan.diagnostics.len(), 16);
+        for d in &plan.diagnostics {
+            let Diagnostic::Infeasible {
+                requested_ms,
+                min_ms,
+                resolution,
+                ..
+            } = d
+            else {
+                panic!("{d}");
+            };
+            assert!(requested_ms < min_ms);
+            assert!(matches!(resolution, Resolution::Degraded { .. }));
+            assert!(d.to_string().contains("infeasible at 6000 rpm"), "{d}");
+        }
+    }
+    let t = s.diagnostics().total;
+    assert_eq!(
+        (t.events, t.infeasible, t.degraded, t.skipped, t.clearance),
+        (160, 160, 160, 0, 0)
+    );
+    assert!(s.diagnostics().per_valve.iter().all(|v| v.infeasible == 10));
+    assert_eq!(
+        s.diagnostics().to_string(),
+        "10 cycles, 160 valve events: 160 infeasible (160 degraded, 0 skipped), 0 clearance flags"
+    );
+}
+
+#[test]
+fn at_2000_rpm_no_load_only_the_short_early_ivc_intake_is_infeasible() {
+    // At low load the early-IVC intake event is short: infeasible already at 2000 rpm, while
+    // the full-load exhaust stays feasible there.
+    let s = scheduler(EngineConfig::default());
+    let plan = s.plan(0, at(2000.0, 0.0)).unwrap();
+    let infeasible: Vec<_> = plan
+        .diagnostics
+        .iter()
+        .map(|d| match d {
+            Diagnostic::Infeasible { valve, .. } => *valve,
+            Diagnostic::Clearance { valve, .. } => panic!("clearance {valve}"),
+        })
+        .collect();
+    assert_eq!(
+        infeasible.len(),
+        4,
+        "two intake valves of each of the two firing cylinders"
+    );
+    assert!(infeasible.iter().all(|v| v.kind == ValveKind::Intake));
+}
+
+#[test]
+fn at_1500_rpm_no_event_is_infeasible_at_any_load() {
+    let mut s = scheduler(EngineConfig::default());
+    for k in 0..=20 {
+        let plan = s.plan_cycle(k, at(1500.0, k as f64 / 20.0)).unwrap();
+        assert!(
+            plan.diagnostics.is_empty(),
+            "load {}: {:?}",
+            k as f64 / 20.0,
+            plan.diagnostics
+        );
+        assert!(plan
+            .commands
+            .iter()
+            .all(|x| x.action == EventAction::AsRequested));
+    }
+    let t = s.diagnostics().total;
+    assert_eq!(
+        (t.infeasible, t.degraded, t.skipped, t.clearance),
+        (0, 0, 0, 0)
+    );
+}
+
+#[test]
+fn the_feasibility_limit_matches_the_anchor() {
+    // anchors.md section 3: a 240 deg intake event at 3.42 ms per transition stops being
+    // feasible near 5800 rpm (two transitions only).
+    let limit = max_feasible_rpm(240.0, 2.0 * 3.42e-3);
+    assert!((5800.0..5900.0).contains(&limit), "{limit}");
+    // The same rule in the scheduler: feasible just below the limit of the I4's full-load
+    // intake event, infeasible just above.
+    let c = EngineConfig::default();
+    let min_s = ValveTiming::default().min_event_s(c.strategy.min_dwell_ms * 1e-3);
+    let limit = max_feasible_rpm(c.timing.ivc_deg - c.timing.ivo_deg, min_s);
+    let s = scheduler(c);
+    let intake_ok = |rpm: f64| {
+        let plan = s.plan(0, at(rpm, 1.0)).unwrap();
+        plan.commands
+            .iter()
+            .filter(|x| x.valve.kind == ValveKind::Intake)
+            .all(|x| x.action == EventAction::AsRequested)
+    };
+    assert!(intake_ok(limit - 1.0));
+    assert!(!intake_ok(limit + 1.0));
+}
+
+#[test]
+fn faster_learned_transitions_make_6000_rpm_feasible() {
+    let mut s = scheduler(EngineConfig::default());
+    s.set_valve_timing(ValveTiming {
+        transition_s: 2.0e-3,
+        release_delay_s: 0.2e-3,
+    })
+    .unwrap();
+    let plan = s.plan(0, at(6000.0, 1.0)).unwrap();
+    assert!(plan.diagnostics.is_empty(), "4.7 ms < 215 deg = 5.97 ms");
+    let err = s
+        .set_valve_timing(ValveTiming {
+            transition_s: 0.0,
+            release_delay_s: 0.2e-3,
+        })
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("valve_timing.transition_s") && err.to_string().contains("got 0"),
+        "{err}"
+    );
+}
+
+fn with_rule(rule: Degrade) -> EngineConfig {
+    let mut c = EngineConfig::default();
+    c.strategy.infeasible = Infeasible {
+        intake: rule,
+        exhaust: rule,
+    };
+    c
+}
+
+#[test]
+fn the_skip_rule_closes_the_cylinder_for_the_cycle() {
+    let mut s = scheduler(with_rule(Degrade::Skip));
+    let plan = s.plan_cycle(0, at(6000.0, 1.0)).unwrap();
+    assert!(plan.commands.is_empty());
+    assert_eq!(plan.skipped, vec![true; 4]);
+    assert!(plan.diagnostics.iter().all(|d| matches!(
+        d,
+        Diagnostic::Infeasible {
+            resolution: Resolution::Skipped,
+            ..
+        }
+    )));
+    let t = s.diagnostics().total;
+    assert_eq!(
+        (t.events, t.infeasible, t.degraded, t.skipped),
+        (16, 16, 0, 16)
+    );
+    // Only the short early-IVC intake is infeasible at 2000 rpm and no load, yet the whole
+    // cylinder stays closed (no exhaust opening without the intake that follows it).
+    let plan = s.plan_cycle(1, at(2000.0, 0.0)).unwrap();
+    assert!(plan.commands.is_empty());
+    assert_eq!(plan.skipped, vec![true, false, false, true]);
+    assert_eq!(plan.deactivated, vec![false, true, true, false]);
+}
+
+#[test]
+fn the_centred_rule_keeps_the_middle_of_the_event() {
+    let c = with_rule(Degrade::Centred);
+    let s = scheduler(c.clone());
+    let plan = s.plan(0, at(6000.0, 1.0)).unwrap();
+    for cmd in &plan.commands {
+        let mid_flown = 0.5 * (cmd.open_deg + cmd.close_deg);
+        let mid_req = 0.5 * (cmd.requested_open_deg + cmd.requested_close_deg);
+        assert!((mid_flown - mid_req).abs() < 1e-9, "{}", cmd.valve);
+        assert!(cmd.open_deg < cmd.requested_open_deg && cmd.close_deg > cmd.requested_close_deg);
+    }
+}
+
+#[test]
+fn hold_tdc_edge_never_adds_a_clearance_flag_where_centred_does() {
+    // At 6000 rpm and light load the early-IVC intake (90 deg requested, 284 deg needed) centred
+    // would open 90 deg before TDC, into the rising piston.
+    let centred = scheduler(with_rule(Degrade::Centred))
+        .plan(0, at(6000.0, 0.1))
+        .unwrap();
+    assert!(centred.diagnostics.iter().any(
+        |d| matches!(d, Diagnostic::Clearance { valve, .. } if valve.kind == ValveKind::Intake)
+    ));
+    let mut held = scheduler(EngineConfig::default());
+    for rpm in (800..=6500).step_by(100) {
+        for load in [0.0, 0.1, 0.2, 0.3, 0.6, 1.0] {
+            held.plan_cycle(0, at(rpm as f64, load)).unwrap();
+        }
+    }
+    assert_eq!(
+        held.diagnostics().total.clearance,
+        0,
+        "{}",
+        held.diagnostics()
+    );
+    assert!(held.diagnostics().total.degraded > 0);
+}
+
+#[test]
+fn poll_issues_each_cycle_once_lookahead_degrees_ahead() {
+    let c = EngineConfig::default();
+    let lookahead = c.strategy.lookahead_deg;
+    let mut s = scheduler(c);
+    let crank = Crank::constant(3000.0).unwrap();
+    let mut issued = Vec::new();
+    let mut t = 0.0;
+    while t < 0.2 {
+        let state = crank.state_at(t);
+        while let Some(plan) = s.poll(&state, 0.6).unwrap() {
+            assert!(state.angle_deg >= plan.issue_deg);
+            for cmd in &plan.commands {
+                assert!(
+                    cmd.open_deg - state.angle_deg > 0.0,
+                    "issued before the valve opens"
+                );
+            }
+            issued.push((plan.cycle, state.angle_deg));
+        }
+        t += 1e-4;
+    }
+    // 0.2 s at 3000 rpm = 3600 deg: cycles 0..=5 (cycle 5 is issued at 3240 deg).
+    let cycles: Vec<u64> = issued.iter().map(|(c, _)| *c).collect();
+    assert_eq!(cycles, vec![0, 1, 2, 3, 4, 5]);
+    for &(cycle, angle) in &issued[1..] {
+        let due = 720.0 * cycle as f64 - lookahead;
+        assert!(
+            angle >= due && angle < due + 2.0,
+            "cycle {cycle} issued at {angle}"
+        );
+    }
+    assert_eq!(s.next_cycle(), 6);
+    assert_eq!(s.diagnostics().cycles, 6);
+}
+
+#[test]
+fn bad_operating_points_are_errors_not_panics() {
+    let s = scheduler(EngineConfig::default());
+    let err = s.plan(0, at(9000.0, 0.5)).unwrap_err();
+    assert!(matches!(err, ScheduleError::OutOfRange { ref field, .. } if field == "rpm"));
+    assert!(
+        err.to_string().contains("got 9000") && err.to_string().contains("800..=6500 rpm"),
+        "{err}"
+    );
+    let err = s.plan(0, at(1500.0, 1.5)).unwrap_err();
+    assert!(
+        err.to_string().contains("load") && err.to_string().contains("got 1.5"),
+        "{err}"
+    );
+    let err = s.plan(0, at(f64::NAN, 0.5)).unwrap_err();
+    assert!(err.to_string().contains("got NaN"), "{err}");
+    let bad = EngineConfig {
+        cylinders: 3,
+        ..EngineConfig::default()
+    };
+    assert!(matches!(
+        Scheduler::new(bad, ValveTiming::default()),
+        Err(ScheduleError::Config(_))
+    ));
+}
+
+#[test]
+fn plans_are_deterministic() {
+    let a = scheduler(EngineConfig::default())
+        .plan(7, at(4321.0, 0.37))
+        .unwrap();
+    let b = scheduler(EngineConfig::default())
+        .plan(7, at(4321.0, 0.37))
+        .unwrap();
+    assert_eq!(a, b);
+}
