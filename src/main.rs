@@ -10,6 +10,7 @@ mod figures;
 mod identify;
 mod params;
 mod report;
+mod sim;
 mod valve;
 
 use clap::{Parser, Subcommand};
@@ -42,6 +43,9 @@ enum Command {
     Report(report::ReportArgs),
     /// Identify actuator parameters from measurements.
     Identify(identify::IdentifyArgs),
+    /// Simulate a whole engine in process: the scheduler plans every cycle, every valve flies
+    /// its events in closed loop (rayon over valves).
+    Sim(sim::SimArgs),
 }
 
 /// A flag value clap accepted but the command cannot use (out of its range): exit code 2, like
@@ -80,6 +84,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Params(cmd) => params::run(&source, &cmd),
         Command::Report(args) => report::run(&source, &args),
         Command::Identify(args) => identify::run(&args),
+        Command::Sim(args) => sim::run(&source, &args),
     }
 }
 

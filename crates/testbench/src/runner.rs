@@ -429,6 +429,12 @@ impl<'a> Session<'a> {
         None
     }
 
+    /// Runs the closed loop on to `t_s` with nothing commanded: the valve holds where it is
+    /// (an engine valve between its events, or a deactivated one). Nothing if `t_s` is past.
+    pub fn hold_until(&mut self, t_s: f64) {
+        self.advance_until(t_s, None, None);
+    }
+
     /// The controller, to load a learned table into it.
     pub fn controller_mut(&mut self) -> &mut ValveController {
         &mut self.ctrl

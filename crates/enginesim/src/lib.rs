@@ -1,0 +1,549 @@
+//! The in-process simulation of a whole camless engine (issue 4): the crank-angle scheduler
+//! plans every cycle at one operating point, and every valve is one closed-loop testbench
+//! [`Session`] whose valve side turns the planned target angles into transition commands from
+//! the crank and its own running estimates of release delay and transition time.
+//!
+//! - One session per valve, run index = valve index, so each valve has its own plant (the
+//!   scenario's spread) and sensor noise, seeded by [`SimOptions::seed`].
+//! - Valves run in parallel over rayon (`par_iter` over valve indices, results collected in
+//!   valve order): the report is identical for any number of threads.
+//! - Edges follow docs/engine.md: the open angle is where the valve *leaves* the closed seat,
+//!   the close angle where it *lands* on it again. The opening is commanded the learned release
+//!   delay before the open angle; the closing the learned release delay plus transition time
+//!   before the close angle. The timing error of an edge is the actual crank angle of the seat
+//!   event (departure for an opening, touch for a closing) minus its target.
+//! - Exhaust valves open against the scheduler's blowdown, handed to the plant as the
+//!   testbench's lift-profile gas force (the scenario's `[gas]` is replaced: exhaust valves get
+//!   the blowdown, intake valves none).
+//!
+//! Pure computation: no I/O, no clock. Progress, if wanted, goes through a callback.
+
+use camless_engine::{
+    Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
+    ScheduleError, Scheduler, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
+};
+use camless_physics::{Contact, Seat};
+use camless_testbench::{
+    ControllerChoice, Failures, GasForce, RunError, Scenario, Session, Stat, Testbench,
+    TransitionOutcome, DEFAULT_METHOD,
+};
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Points of the blowdown lift profile handed to the plant (0 to full lift).
+const GAS_PROFILE_POINTS: usize = 33;
+/// Weight of a new measurement in a valve's running timing estimates.
+pub const ESTIMATE_GAIN: f64 = 0.5;
+/// Shortest measuring window of a transition [s] (when commands crowd each other).
+const MIN_WINDOW_S: f64 = 0.1e-3;
+/// Most cycles one simulation runs.
+pub const MAX_CYCLES: u64 = 1_000_000;
+
+/// The operating point and length of a simulation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    /// Constant engine speed [rpm], within the engine's speed range.
+    pub rpm: f64,
+    /// Engine load, 0..=1.
+    pub load: f64,
+    /// Cycles (720 crank degrees each) to simulate, 1..=[`MAX_CYCLES`].
+    pub cycles: u64,
+    /// Root of every valve's plant spread and sensor noise (replaces the scenario's seed).
+    pub seed: u64,
+}
+
+/// Why a simulation could not be made (a failed transition is a result, not an error).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// An option outside its range.
+    #[error("{field} must be {expected}, got {value}")]
+    OutOfRange {
+        field: &'static str,
+        value: String,
+        expected: String,
+    },
+    /// The scheduler refused the engine or the operating point.
+    #[error(transparent)]
+    Schedule(#[from] ScheduleError),
+    /// The crank could not be made for the speed.
+    #[error(transparent)]
+    Crank(#[from] ProfileError),
+    /// The scenario or the controller design failed.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// An exhaust valve would meet different blowdowns in different cycles, which the
+    /// testbench (one gas force per session) cannot represent.
+    #[error("valve {valve}: the blowdown changes from cycle to cycle (one gas force per valve)")]
+    VaryingGas { valve: String },
+}
+
+/// Which edge of a valve event a transition makes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EventKind {
+    /// Closed seat to open seat; the edge is the departure from the closed seat.
+    Open,
+    /// Open seat back to the closed seat; the edge is the touch of the closed seat.
+    Close,
+}
+
+impl EventKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EventKind::Open => "open",
+            EventKind::Close => "close",
+        }
+    }
+}
+
+/// One transition of one valve.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EventRecord {
+    /// Index in [`EngineConfig::valve_ids`].
+    pub valve_index: usize,
+    /// `c1.in1`, `c3.ex2`.
+    pub valve: String,
+    pub cycle: u64,
+    pub kind: EventKind,
+    /// Target engine crank angle of the edge [deg].
+    pub target_deg: f64,
+    /// Simulated time of the command, at the controller sample [s].
+    pub command_s: f64,
+    /// Engine crank angle of the command [deg].
+    pub command_deg: f64,
+    /// Engine crank angle where the valve left its start seat [deg].
+    pub depart_deg: Option<f64>,
+    /// Engine crank angle where the valve first touched its target seat [deg].
+    pub touch_deg: Option<f64>,
+    /// The edge: `depart_deg` for an opening, `touch_deg` for a closing [deg].
+    pub actual_deg: Option<f64>,
+    /// `actual_deg - target_deg` [crank deg].
+    pub timing_error_deg: Option<f64>,
+    pub release_delay_ms: Option<f64>,
+    pub transition_ms: Option<f64>,
+    pub contact_velocity_mps: Option<f64>,
+    /// Supply energy into both coils over the transition's window [J].
+    pub energy_j: f64,
+    /// The gas force against the opening at its start [N] (exhaust openings; 0 otherwise).
+    pub gas_force_n: f64,
+    /// The scheduler degraded this event (infeasible as requested).
+    pub degraded: bool,
+    /// The scheduler's clearance check flagged this event (on the opening only).
+    pub clearance_flag: bool,
+    pub failures: Failures,
+}
+
+impl EventRecord {
+    /// The transition failed in some way.
+    pub fn failed(&self) -> bool {
+        self.failures.any()
+    }
+}
+
+/// Figures of a set of transitions (one valve, or the whole engine pooled).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Figures {
+    /// Valve events flown (an opening and a closing each).
+    pub events: u64,
+    /// Transitions flown (two per event).
+    pub transitions: u64,
+    /// Transitions that touched their target seat with no failure.
+    pub landed: u64,
+    /// Contact velocity over the transitions that touched [m/s].
+    pub contact_velocity_mean_mps: Option<f64>,
+    pub contact_velocity_max_mps: Option<f64>,
+    /// Nearest-rank 99th percentile of |timing error| over the edges measured [crank deg].
+    pub timing_error_p99_deg: Option<f64>,
+    /// Largest |timing error| [crank deg].
+    pub timing_error_max_deg: Option<f64>,
+    /// Mean signed timing error [crank deg].
+    pub timing_error_mean_deg: Option<f64>,
+    /// Supply energy of an event (its opening and closing windows) [J].
+    pub energy_per_event_j: Option<f64>,
+    /// Transitions with any failure (not held, no catch, bounce, late).
+    pub failures: u64,
+    /// Events the scheduler found infeasible as requested.
+    pub infeasible: u64,
+    /// Infeasible events flown degraded.
+    pub degraded: u64,
+    /// Events not flown because the scheduler closed their cylinder for the cycle.
+    pub skipped: u64,
+    /// Events flagged by the piston-valve clearance check.
+    pub clearance_flags: u64,
+}
+
+impl Figures {
+    fn of(records: &[&EventRecord], counts: &ValveCounts) -> Self {
+        let velocities: Vec<f64> = records
+            .iter()
+            .filter_map(|r| r.contact_velocity_mps)
+            .collect();
+        let errors: Vec<f64> = records.iter().filter_map(|r| r.timing_error_deg).collect();
+        let abs_err = Stat::of(errors.iter().map(|e| e.abs()));
+        let signed = Stat::of(errors.iter().copied());
+        let velocity = Stat::of(velocities.iter().copied());
+        let events = records.iter().filter(|r| r.kind == EventKind::Open).count() as u64;
+        let energy: f64 = records.iter().map(|r| r.energy_j).sum();
+        Self {
+            events,
+            transitions: records.len() as u64,
+            landed: records
+                .iter()
+                .filter(|r| r.touch_deg.is_some() && !r.failed())
+                .count() as u64,
+            contact_velocity_mean_mps: velocity.mean,
+            contact_velocity_max_mps: velocity.max,
+            timing_error_p99_deg: abs_err.p99,
+            timing_error_max_deg: abs_err.max,
+            timing_error_mean_deg: signed.mean,
+            energy_per_event_j: (events > 0).then(|| energy / events as f64),
+            failures: records.iter().filter(|r| r.failed()).count() as u64,
+            infeasible: counts.infeasible,
+            degraded: counts.degraded,
+            skipped: counts.skipped,
+            clearance_flags: counts.clearance,
+        }
+    }
+}
+
+/// The running timing estimates of one valve at the end [ms].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LearnedTiming {
+    /// Release delay of an opening (command to leaving the closed seat) [ms].
+    pub open_release_delay_ms: f64,
+    /// Transition of an opening [ms] (reported; the opening edge is the departure).
+    pub open_transition_ms: f64,
+    /// Release delay of a closing [ms].
+    pub close_release_delay_ms: f64,
+    /// Transition of a closing [ms].
+    pub close_transition_ms: f64,
+}
+
+/// One valve's figures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ValveReport {
+    pub index: usize,
+    pub valve: String,
+    pub kind: ValveKind,
+    /// Its cylinder is deactivated at this load: no events.
+    pub deactivated: bool,
+    /// The armature rests on the closed (upper) seat at the end of the simulation.
+    pub closed_at_end: bool,
+    /// Gas force against an opening at its start [N] (exhaust; 0 for intake).
+    pub gas_force_at_open_n: f64,
+    pub learned: LearnedTiming,
+    #[serde(flatten)]
+    pub figures: Figures,
+}
+
+/// What a simulation measured. Serialises deterministically (no maps, no clock).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimReport {
+    pub engine: String,
+    pub cylinders: u32,
+    pub valve_count: usize,
+    pub rpm: f64,
+    pub load: f64,
+    pub cycles: u64,
+    pub seed: u64,
+    pub controller: String,
+    pub scenario: String,
+    /// Simulated engine time [s]: `cycles` x 720 deg at `rpm`.
+    pub duration_s: f64,
+    /// Cylinders deactivated at this load (1-based).
+    pub deactivated_cylinders: Vec<u32>,
+    /// The scheduler's summary line (`Diagnostics` as displayed).
+    pub scheduler: String,
+    pub valves: Vec<ValveReport>,
+    /// Every valve pooled.
+    pub total: Figures,
+    /// Every transition, in valve order then time (not serialised with the report).
+    #[serde(skip)]
+    pub events: Vec<EventRecord>,
+}
+
+/// What one valve's session produced.
+struct ValveRun {
+    records: Vec<EventRecord>,
+    learned: LearnedTiming,
+    closed_at_end: bool,
+}
+
+/// Running estimate: `old + gain (new - old)`.
+fn update(old: &mut f64, new: Option<f64>) {
+    if let Some(x) = new {
+        *old += ESTIMATE_GAIN * (x - *old);
+    }
+}
+
+/// Updates a direction's running estimates from one transition: the release delay whenever the
+/// valve was held and left its seat (a departure is measured whether the catch works or not),
+/// the transition time only from a transition without failure.
+fn learn(release_s: &mut f64, transition_s: &mut f64, o: &TransitionOutcome) {
+    if !o.failures.not_held {
+        update(release_s, o.release_delay_ms.map(|x| x * 1e-3));
+    }
+    if !o.failures.any() {
+        update(transition_s, o.transition_ms.map(|x| x * 1e-3));
+    }
+}
+
+/// Simulates the engine (see the crate docs). [`simulate_with_progress`] without a callback.
+pub fn simulate(
+    config: &EngineConfig,
+    scenario: &Scenario,
+    controller: ControllerChoice,
+    op: SimOptions,
+) -> Result<SimReport, SimError> {
+    simulate_with_progress(config, scenario, controller, op, &|_, _| {})
+}
+
+/// [`simulate`], calling `progress(1, total)` after every transition and deactivated valve
+/// (from the worker threads, in no particular order); `total` is the count of those calls.
+pub fn simulate_with_progress(
+    config: &EngineConfig,
+    scenario: &Scenario,
+    controller: ControllerChoice,
+    op: SimOptions,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<SimReport, SimError> {
+    if !(1..=MAX_CYCLES).contains(&op.cycles) {
+        return Err(SimError::OutOfRange {
+            field: "cycles",
+            value: op.cycles.to_string(),
+            expected: format!("in 1..={MAX_CYCLES}"),
+        });
+    }
+    let defaults = ValveTiming::default();
+    let mut scheduler = Scheduler::new(config.clone(), defaults)?;
+    let point = OperatingPoint {
+        rpm: op.rpm,
+        load: op.load,
+    };
+    let plans: Vec<CyclePlan> = (0..op.cycles)
+        .map(|c| scheduler.plan_cycle(c, point))
+        .collect::<Result<_, _>>()?;
+    let diagnostics: &Diagnostics = scheduler.diagnostics();
+    let crank = Crank::constant(op.rpm)?;
+    let ids = config.valve_ids();
+    let n = ids.len();
+
+    // Each valve's commands in cycle order.
+    let mut commands: Vec<Vec<&ValveCommand>> = vec![Vec::new(); n];
+    for plan in &plans {
+        for cmd in &plan.commands {
+            if let Some(list) = commands.get_mut(cmd.valve_index) {
+                list.push(cmd);
+            }
+        }
+    }
+
+    // Each valve's world: the scenario with the seed and the valve's gas force.
+    let mut base = scenario.clone();
+    base.seed = op.seed;
+    base.gas = GasForce::none();
+    let full_lift_m = 2.0 * scenario.model.mechanical.half_travel_m;
+    let mut worlds = Vec::with_capacity(n);
+    let mut gas_at_open = vec![0.0; n];
+    for (k, id) in ids.iter().enumerate() {
+        let mut world = base.clone();
+        let gases: Vec<Blowdown> = commands[k].iter().filter_map(|c| c.gas).collect();
+        if let (ValveKind::Exhaust, Some(first)) = (id.kind, gases.first()) {
+            if gases.iter().any(|g| g != first) {
+                return Err(SimError::VaryingGas {
+                    valve: id.to_string(),
+                });
+            }
+            let profile =
+                first.lift_profile(full_lift_m, defaults.transition_s, GAS_PROFILE_POINTS);
+            gas_at_open[k] = first.force_at_evo_n();
+            world.gas = GasForce {
+                force_n: None,
+                profile: Some(profile),
+            };
+        }
+        worlds.push(world);
+    }
+
+    let bench = Testbench::new(&base, controller)?;
+    let window_s = scenario.transition.window_ms * 1e-3;
+    let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
+    let total_steps: u64 = commands
+        .iter()
+        .map(|c| if c.is_empty() { 1 } else { 2 * c.len() as u64 })
+        .sum();
+
+    let deactivated = &plans[0].deactivated;
+    let results: Vec<Result<ValveRun, SimError>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let mut valve_bench = bench.clone();
+            valve_bench.scenario = &worlds[k];
+            let mut session = valve_bench.session(k as u64, DEFAULT_METHOD, Seat::Upper)?;
+            let records = fly_valve(
+                &mut session,
+                &crank,
+                &commands[k],
+                &ids[k].to_string(),
+                gas_at_open[k],
+                window_s,
+                progress,
+                total_steps,
+            );
+            session.hold_until(end_s);
+            if commands[k].is_empty() {
+                progress(1, total_steps);
+            }
+            let closed = session.plant_state().contact == Contact::Seated(Seat::Upper);
+            Ok(ValveRun {
+                records: records.0,
+                learned: records.1,
+                closed_at_end: closed,
+            })
+        })
+        .collect();
+
+    let mut valves = Vec::with_capacity(n);
+    let mut events = Vec::new();
+    for (k, result) in results.into_iter().enumerate() {
+        let ValveRun {
+            records,
+            learned,
+            closed_at_end,
+        } = result?;
+        let counts = diagnostics.per_valve.get(k).copied().unwrap_or_default();
+        let refs: Vec<&EventRecord> = records.iter().collect();
+        let id = ids[k];
+        valves.push(ValveReport {
+            index: k,
+            valve: id.to_string(),
+            kind: id.kind,
+            deactivated: deactivated
+                .get(id.cylinder as usize - 1)
+                .copied()
+                .unwrap_or(false),
+            closed_at_end,
+            gas_force_at_open_n: gas_at_open[k],
+            learned,
+            figures: Figures::of(&refs, &counts),
+        });
+        events.extend(records);
+    }
+    let all: Vec<&EventRecord> = events.iter().collect();
+    let total = Figures::of(&all, &diagnostics.total);
+    Ok(SimReport {
+        engine: config.name.clone(),
+        cylinders: config.cylinders,
+        valve_count: n,
+        rpm: op.rpm,
+        load: op.load,
+        cycles: op.cycles,
+        seed: op.seed,
+        controller: controller.name().to_string(),
+        scenario: scenario.name.clone(),
+        duration_s: end_s,
+        deactivated_cylinders: deactivated
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| **d)
+            .map(|(c, _)| c as u32 + 1)
+            .collect(),
+        scheduler: diagnostics.to_string(),
+        valves,
+        total,
+        events,
+    })
+}
+
+/// The valve side of one valve: every planned event as an opening and a closing, commanded
+/// from the crank and the running estimates, which each measured transition updates.
+#[allow(clippy::too_many_arguments)]
+fn fly_valve(
+    session: &mut Session<'_>,
+    crank: &Crank,
+    commands: &[&ValveCommand],
+    name: &str,
+    gas_at_open_n: f64,
+    window_s: f64,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    total_steps: u64,
+) -> (Vec<EventRecord>, LearnedTiming) {
+    let d = ValveTiming::default();
+    let mut open_r = d.release_delay_s;
+    let mut open_t = d.transition_s;
+    let mut close_r = d.release_delay_s;
+    let mut close_t = d.transition_s;
+    let mut records = Vec::with_capacity(2 * commands.len());
+    let open_cmd = |cmd: &ValveCommand, r: f64| crank.time_at(cmd.open_deg) - r;
+    for (j, cmd) in commands.iter().enumerate() {
+        // Opening: leave the closed seat at the open angle.
+        let t_open = open_cmd(cmd, open_r);
+        let t_close = crank.time_at(cmd.close_deg) - close_r - close_t;
+        let w = (t_close - t_open).min(window_s).max(MIN_WINDOW_S);
+        let o = session.transition_at(t_open, w);
+        let rec = record(crank, cmd, name, EventKind::Open, &o, gas_at_open_n);
+        learn(&mut open_r, &mut open_t, &o);
+        records.push(rec);
+        progress(1, total_steps);
+
+        // Closing: land on the closed seat at the close angle.
+        let next = commands.get(j + 1).map(|c| open_cmd(c, open_r));
+        let w = next.map_or(window_s, |t| (t - t_close).min(window_s).max(MIN_WINDOW_S));
+        let o = session.transition_at(t_close, w);
+        let rec = record(crank, cmd, name, EventKind::Close, &o, 0.0);
+        learn(&mut close_r, &mut close_t, &o);
+        records.push(rec);
+        progress(1, total_steps);
+    }
+    (
+        records,
+        LearnedTiming {
+            open_release_delay_ms: open_r * 1e3,
+            open_transition_ms: open_t * 1e3,
+            close_release_delay_ms: close_r * 1e3,
+            close_transition_ms: close_t * 1e3,
+        },
+    )
+}
+
+fn record(
+    crank: &Crank,
+    cmd: &ValveCommand,
+    name: &str,
+    kind: EventKind,
+    o: &TransitionOutcome,
+    gas_force_n: f64,
+) -> EventRecord {
+    let depart_s = o.release_delay_ms.map(|r| o.command_s + r * 1e-3);
+    let touch_s = match (depart_s, o.transition_ms) {
+        (Some(d), Some(t)) => Some(d + t * 1e-3),
+        _ => None,
+    };
+    let depart_deg = depart_s.map(|t| crank.angle_at(t));
+    let touch_deg = touch_s.map(|t| crank.angle_at(t));
+    let (target_deg, actual_deg) = match kind {
+        EventKind::Open => (cmd.open_deg, depart_deg),
+        EventKind::Close => (cmd.close_deg, touch_deg),
+    };
+    EventRecord {
+        valve_index: cmd.valve_index,
+        valve: name.to_string(),
+        cycle: cmd.cycle,
+        kind,
+        target_deg,
+        command_s: o.command_s,
+        command_deg: crank.angle_at(o.command_s),
+        depart_deg,
+        touch_deg,
+        actual_deg,
+        timing_error_deg: actual_deg.map(|a| a - target_deg),
+        release_delay_ms: o.release_delay_ms,
+        transition_ms: o.transition_ms,
+        contact_velocity_mps: o.contact_velocity_mps,
+        energy_j: o.energy_j,
+        gas_force_n,
+        degraded: cmd.action == camless_engine::EventAction::Degraded,
+        clearance_flag: kind == EventKind::Open && cmd.clearance.interferes,
+        failures: o.failures,
+    }
+}

@@ -1,0 +1,132 @@
+//! The engine simulation: deterministic for any thread count, deactivated cylinders stay closed,
+//! infeasible events at high speed are reported.
+
+use camless_engine::EngineConfig;
+use camless_enginesim::{simulate, EventKind, SimOptions, SimReport};
+use camless_testbench::{ControllerChoice, Scenario};
+
+fn run(rpm: f64, load: f64, cycles: u64) -> SimReport {
+    let config = EngineConfig::default();
+    let scenario = Scenario::paper();
+    simulate(
+        &config,
+        &scenario,
+        ControllerChoice::Lq,
+        SimOptions {
+            rpm,
+            load,
+            cycles,
+            seed: 7,
+        },
+    )
+    .expect("simulation")
+}
+
+fn json_with_threads(threads: usize) -> String {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        let report = run(1500.0, 0.6, 3);
+        serde_json::to_string(&report).expect("json")
+    })
+}
+
+#[test]
+fn same_inputs_give_byte_identical_json_with_1_and_2_threads() {
+    let one = json_with_threads(1);
+    let two = json_with_threads(2);
+    assert_eq!(one, two);
+    assert!(one.contains("\"valves\""));
+}
+
+#[test]
+fn every_active_valve_flies_every_cycle_in_valve_order() {
+    let report = run(1500.0, 0.6, 2);
+    assert_eq!(report.valves.len(), 16);
+    assert!(report.deactivated_cylinders.is_empty());
+    for (k, v) in report.valves.iter().enumerate() {
+        assert_eq!(v.index, k);
+        assert_eq!(v.figures.events, 2, "{}", v.valve);
+        assert_eq!(v.figures.transitions, 4, "{}", v.valve);
+        assert!(v.closed_at_end, "{} not closed at the end", v.valve);
+    }
+    // Records come in valve order, then in time.
+    let idx: Vec<usize> = report.events.iter().map(|e| e.valve_index).collect();
+    let mut sorted = idx.clone();
+    sorted.sort();
+    assert_eq!(idx, sorted);
+    assert_eq!(report.total.transitions, 64);
+    assert_eq!(report.total.infeasible, 0);
+}
+
+#[test]
+fn deactivated_cylinders_keep_their_valves_closed() {
+    // I4 below load 0.25 deactivates cylinders 2 and 3.
+    let report = run(1500.0, 0.2, 2);
+    assert_eq!(report.deactivated_cylinders, vec![2, 3]);
+    let config = EngineConfig::default();
+    for (v, id) in report.valves.iter().zip(config.valve_ids()) {
+        let off = id.cylinder == 2 || id.cylinder == 3;
+        assert_eq!(v.deactivated, off, "{}", v.valve);
+        assert!(v.closed_at_end, "{} not on the closed seat", v.valve);
+        if off {
+            assert_eq!(v.figures.events, 0, "{}", v.valve);
+            assert_eq!(v.figures.transitions, 0, "{}", v.valve);
+            assert!(report.events.iter().all(|e| e.valve_index != v.index));
+        } else {
+            assert_eq!(v.figures.events, 2, "{}", v.valve);
+        }
+    }
+}
+
+#[test]
+fn at_6000_rpm_infeasible_events_are_counted_per_valve() {
+    let report = run(6000.0, 1.0, 1);
+    assert!(report.total.infeasible > 0, "{}", report.scheduler);
+    assert_eq!(
+        report.total.infeasible,
+        report
+            .valves
+            .iter()
+            .map(|v| v.figures.infeasible)
+            .sum::<u64>()
+    );
+    assert!(report.total.degraded > 0);
+    assert!(report
+        .events
+        .iter()
+        .any(|e| e.degraded && e.kind == EventKind::Open));
+}
+
+#[test]
+fn exhaust_valves_open_against_the_blowdown_and_intake_valves_do_not() {
+    let report = run(1500.0, 0.6, 1);
+    for v in &report.valves {
+        match v.kind {
+            camless_engine::ValveKind::Exhaust => assert!(v.gas_force_at_open_n > 50.0),
+            camless_engine::ValveKind::Intake => assert_eq!(v.gas_force_at_open_n, 0.0),
+        }
+    }
+}
+
+#[test]
+fn the_simulation_is_pure_computation() {
+    let src = include_str!("../src/lib.rs");
+    for word in [
+        "std::fs",
+        "std::io",
+        "Instant",
+        "SystemTime",
+        "println!",
+        "eprint",
+        "std::env",
+        "std::net",
+    ] {
+        assert!(
+            !src.contains(word),
+            "crates/enginesim/src/lib.rs uses {word}"
+        );
+    }
+}

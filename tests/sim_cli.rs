@@ -1,0 +1,130 @@
+//! `camless sim` as a user runs it: JSON with one entry per valve, CSV of every transition, and
+//! the messages and exit codes of bad input (never a panic).
+
+#![allow(clippy::unwrap_used)]
+
+use std::process::{Command, Output};
+
+fn camless(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_camless"))
+        .args(args)
+        .output()
+        .expect("the camless binary runs")
+}
+
+fn fails(args: &[&str], code: i32) -> String {
+    let o = camless(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "camless {args:?}: {err}");
+    assert!(
+        !err.contains("panicked"),
+        "camless {args:?} panicked: {err}"
+    );
+    assert!(err.starts_with("error:"), "camless {args:?}: {err}");
+    err
+}
+
+#[test]
+fn sim_json_has_an_entry_per_valve_of_the_i4() {
+    let o = camless(&[
+        "sim", "--rpm", "1500", "--load", "0.6", "--cycles", "2", "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Not a terminal: no progress on stderr.
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let valves = v["valves"].as_array().unwrap();
+    assert_eq!(valves.len(), 16);
+    for (k, valve) in valves.iter().enumerate() {
+        assert_eq!(valve["index"], k);
+        assert_eq!(valve["events"], 2);
+        assert!(valve["contact_velocity_mean_mps"].is_number());
+        assert!(valve["timing_error_p99_deg"].is_number());
+    }
+    assert_eq!(v["total"]["transitions"], 64);
+    assert_eq!(v["valve_count"], 16);
+}
+
+#[test]
+fn sim_table_and_events_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("events.csv");
+    let csv_s = csv.to_str().unwrap();
+    let o = camless(&[
+        "sim", "--rpm", "1500", "--load", "0.2", "--cycles", "1", "--events", csv_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("c1.in1"), "{out}");
+    assert!(out.contains("engine "), "{out}");
+    assert!(out.contains("deactivated"), "{out}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert!(lines
+        .next()
+        .unwrap()
+        .starts_with("valve_index,valve,cycle,kind,target_deg"));
+    // Cylinders 2 and 3 are off at load 0.2: 8 valves, one event, two transitions each.
+    assert_eq!(lines.count(), 16);
+}
+
+#[test]
+fn bad_flags_exit_2_naming_the_flag() {
+    let err = fails(&["sim", "--rpm", "0", "--load", "0.6"], 2);
+    assert!(err.contains("--rpm"), "{err}");
+    let err = fails(&["sim", "--rpm", "99999", "--load", "0.6"], 2);
+    assert!(
+        err.contains("--rpm") && err.contains("speed range"),
+        "{err}"
+    );
+    let err = fails(&["sim", "--rpm", "1500", "--load", "1.5"], 2);
+    assert!(err.contains("--load"), "{err}");
+    let err = fails(
+        &["sim", "--rpm", "1500", "--load", "0.5", "--cycles", "0"],
+        2,
+    );
+    assert!(err.contains("--cycles"), "{err}");
+}
+
+#[test]
+fn bad_files_exit_1_with_the_path() {
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--load",
+            "0.6",
+            "--engine",
+            "/nonexistent/e.toml",
+        ],
+        1,
+    );
+    assert!(err.contains("/nonexistent/e.toml"), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "cylinders = \"four\"\n").unwrap();
+    let bad_s = bad.to_str().unwrap();
+    let err = fails(
+        &["sim", "--rpm", "1500", "--load", "0.6", "--engine", bad_s],
+        1,
+    );
+    assert!(err.contains(bad_s), "{err}");
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--load",
+            "0.6",
+            "--scenario",
+            "/nonexistent/s.toml",
+        ],
+        1,
+    );
+    assert!(err.contains("/nonexistent/s.toml"), "{err}");
+}
