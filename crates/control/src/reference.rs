@@ -41,6 +41,66 @@ pub struct ReferenceSample {
     pub flux_wb: f64,
 }
 
+/// Points a [`GasBelief`] holds.
+pub const GAS_BELIEF_POINTS: usize = 8;
+
+/// The gas force against an opening that the controller is told to expect (an exhaust valve's
+/// blowdown, from the engine's cylinder-pressure model): (lift from the closed seat [m], force
+/// towards the closed seat [N]) points, linearly interpolated, held beyond the ends. The plan of
+/// the opening flies against it, so the catching coil puts back what the gas takes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GasBelief {
+    points: [(f64, f64); GAS_BELIEF_POINTS],
+    len: usize,
+}
+
+impl Default for GasBelief {
+    fn default() -> Self {
+        Self::none()
+    }
+}
+
+impl GasBelief {
+    /// No gas force expected.
+    pub const fn none() -> Self {
+        Self {
+            points: [(0.0, 0.0); GAS_BELIEF_POINTS],
+            len: 0,
+        }
+    }
+
+    /// From (lift [m], force [N]) points with increasing lift; `None` if there are more than
+    /// [`GAS_BELIEF_POINTS`].
+    pub fn from_points(points: &[(f64, f64)]) -> Option<Self> {
+        if points.len() > GAS_BELIEF_POINTS {
+            return None;
+        }
+        let mut b = Self::none();
+        b.points[..points.len()].copy_from_slice(points);
+        b.len = points.len();
+        Some(b)
+    }
+
+    /// The expected force at `lift_m` from the closed seat [N].
+    pub fn at(&self, lift_m: f64) -> f64 {
+        let p = &self.points[..self.len];
+        match p {
+            [] => 0.0,
+            [(_, f)] => *f,
+            [(x0, f0), ..] if lift_m <= *x0 => *f0,
+            [.., (xn, fnn)] if lift_m >= *xn => *fnn,
+            _ => p.windows(2).find(|w| lift_m <= w[1].0).map_or(0.0, |w| {
+                let ((xa, fa), (xb, fb)) = (w[0], w[1]);
+                fa + (fb - fa) * (lift_m - xa) / (xb - xa).max(1e-15)
+            }),
+        }
+    }
+
+    pub fn is_none(&self) -> bool {
+        self.len == 0
+    }
+}
+
 /// How the reference is planned.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ReferencePlan {
@@ -53,6 +113,8 @@ pub struct ReferencePlan {
     /// Highest catching voltage the plan uses once the flux rises [V]: below the supply, so the
     /// feedback keeps authority to make up for a lagging flux.
     pub boost_voltage_v: f64,
+    /// The gas force the opening (towards the lower seat) is planned against.
+    pub opening_gas: GasBelief,
     /// Holding current before the release and after the landing [A].
     pub holding_current_a: f64,
 }
@@ -64,6 +126,7 @@ impl Default for ReferencePlan {
             holding_margin: 1.1,
             boost_gap_m: 0.6e-3,
             boost_voltage_v: 150.0,
+            opening_gas: GasBelief::none(),
             holding_current_a: 0.4,
         }
     }
@@ -162,6 +225,9 @@ impl FluxSchedule {
         }
     }
 }
+
+/// Highest coasting flux the bisection tries, as a multiple of the touch flux.
+const MAX_COAST_OVER_TOUCH: f64 = 2.5;
 
 /// Shape of the flux rise over the boost gap.
 const BOOST_EXPONENT: f64 = 0.3;
@@ -303,9 +369,13 @@ fn fly(
         };
         issued[0] = (vc, release);
         let (v_catch, v_release) = issued[flux_loop.delay_samples.min(FLUX_LOOP_PIPELINE)];
-        let u = PlantInput::default()
+        let mut u = PlantInput::default()
             .with_voltage(from, v_release)
             .with_voltage(to, v_catch);
+        if to == Seat::Lower && touch.is_none() {
+            // Gas pushes towards the closed seat until the opening touches the open seat.
+            u.gas_force_n = plan.opening_gas.at(z0 - a.state.position_m);
+        }
         for _ in 0..per_sample {
             let events = a.advance(h, &u);
             for e in events.iter() {
@@ -390,7 +460,9 @@ impl Reference {
                 Some((_, v)) => v > plan.contact_velocity_mps,
                 None => false,
             };
-        let (mut lo, mut hi) = (0.0_f64, touch_wb);
+        // Above the touch flux too: against a gas force the magnet must pull harder in flight
+        // than it needs to hold, and the schedule then falls to the touch flux near the seat.
+        let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
         if !lands_too_hard(hi) {
             return Err(infeasible);
         }

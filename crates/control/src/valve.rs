@@ -93,6 +93,9 @@ impl Default for LqSettings {
 
 /// Which law drives the catching coil during the flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
+// The LQ settings (with the gas table) are a few hundred bytes and copied only when a controller
+// is built; keeping the kind `Copy` matters more than its size.
+#[allow(clippy::large_enum_variant)]
 pub enum ControllerKind {
     /// The paper's one-step catching voltage.
     OpenLoop(OpenLoopCatch),

@@ -90,6 +90,10 @@ impl<'a> Testbench<'a> {
         let mut config = controller.config();
         // The controller knows its own computation delay (its hardware), not the plant.
         config.command_delay_s = scenario.control_delay_us * 1e-6;
+        if let ControllerKind::Lq(settings) = &mut config.kind {
+            // What the controller is told about the gas force against opening.
+            settings.plan.opening_gas = scenario.model_gas.belief();
+        }
         let design = match config.kind {
             ControllerKind::Lq(settings) => Some(Arc::new(LqDesign::new(
                 &scenario.model,

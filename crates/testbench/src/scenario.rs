@@ -36,6 +36,10 @@ pub struct Scenario {
     /// PWM switching or its average.
     pub drive: DriveMode,
     pub gas: GasForce,
+    /// The gas force against opening the controller is told to expect and plans for (an
+    /// engine's blowdown model hands it over); none by default: the true `gas` is then unseen.
+    #[serde(default = "GasForce::none")]
+    pub model_gas: GasForce,
     pub transition: TransitionSetup,
 }
 
@@ -129,6 +133,17 @@ impl GasForce {
                 fa + (fb - fa) * (x - xa) / (xb - xa)
             }),
         }
+    }
+
+    /// The same as the controller's belief (lift in metres); a constant is one point.
+    pub fn belief(&self) -> camless_control::reference::GasBelief {
+        use camless_control::reference::GasBelief;
+        let points: Vec<(f64, f64)> = match (self.force_n, self.profile.as_deref()) {
+            (Some(f), _) => vec![(0.0, f)],
+            (None, Some(table)) => table.iter().map(|&(x, f)| (x * 1e-3, f)).collect(),
+            (None, None) => Vec::new(),
+        };
+        GasBelief::from_points(&points).unwrap_or_default()
     }
 
     /// Whether the force depends on the position (the runner then steps finer).
@@ -259,6 +274,9 @@ impl Scenario {
         if let Some(gas) = user.remove("gas") {
             merged.insert("gas".into(), gas);
         }
+        if let Some(gas) = user.remove("model_gas") {
+            merged.insert("model_gas".into(), gas);
+        }
         merge(&mut merged, user);
         let mut scenario: Scenario = toml::Value::Table(merged).try_into().map_err(field_error)?;
         scenario.plant.driver.supply_v = scenario.supply_v;
@@ -363,21 +381,32 @@ impl Scenario {
     }
 
     fn validate_gas(&self) -> Result<(), ScenarioError> {
+        self.validate_gas_table(&self.gas, "gas", 64)?;
+        self.validate_gas_table(&self.model_gas, "model_gas", 8)
+    }
+
+    fn validate_gas_table(
+        &self,
+        g: &GasForce,
+        name: &str,
+        max_points: usize,
+    ) -> Result<(), ScenarioError> {
         const MAX_N: f64 = 2000.0;
-        let g = &self.gas;
         match (g.force_n, g.profile.as_deref()) {
             (Some(_), Some(_)) | (None, None) => Err(ScenarioError::Inconsistent {
-                what: "gas".to_string(),
+                what: name.to_string(),
                 detail: "give exactly one of force_n (a constant) or profile (a table over travel)"
                     .to_string(),
             }),
-            (Some(f), None) => check("gas.force_n", f, 0.0, MAX_N, "in 0..=2000 N"),
+            (Some(f), None) => check(&format!("{name}.force_n"), f, 0.0, MAX_N, "in 0..=2000 N"),
             (None, Some(table)) => {
-                if !(2..=64).contains(&table.len()) {
+                if !(2..=max_points).contains(&table.len()) {
                     return Err(ScenarioError::OutOfRange {
-                        field: "gas.profile".to_string(),
+                        field: format!("{name}.profile"),
                         value: table.len() as f64,
-                        expected: "a table of 2..=64 [position_mm, force_n] points".to_string(),
+                        expected: format!(
+                            "a table of 2..={max_points} [position_mm, force_n] points"
+                        ),
                     });
                 }
                 let travel_mm = 2e3 * self.plant.mechanical.half_travel_m;
@@ -386,7 +415,7 @@ impl Scenario {
                     let lo = if k == 0 { 0.0 } else { prev };
                     if !(x.is_finite() && x >= 0.0 && x <= travel_mm && (k == 0 || x > prev)) {
                         return Err(ScenarioError::OutOfRange {
-                            field: format!("gas.profile[{k}] position"),
+                            field: format!("{name}.profile[{k}] position"),
                             value: x,
                             expected: format!(
                                 "in {lo}..={travel_mm} mm from the closed seat, increasing"
@@ -394,7 +423,7 @@ impl Scenario {
                         });
                     }
                     check(
-                        &format!("gas.profile[{k}] force"),
+                        &format!("{name}.profile[{k}] force"),
                         f,
                         0.0,
                         MAX_N,

@@ -74,3 +74,23 @@ fn starts_up_from_neutral_onto_the_closed_seat_and_then_works() {
         assert!(!o.failures.any(), "{} run {run}: {o:?}", choice.name());
     }
 }
+
+#[test]
+fn a_gas_force_the_controller_is_told_about_is_planned_for() {
+    // An exhaust-like blowdown against the opening: 300 N at the closed seat falling to none
+    // at the open one. Unseen, it stops every opening short of the seat; handed to the
+    // controller (`model_gas`, as the engine's scheduler does), the plan flies against it.
+    let gas = "[gas]\nprofile = [[0.0, 300.0], [2.0, 80.0], [8.0, 0.0]]\n";
+    let unseen = Scenario::from_toml_str(gas).unwrap();
+    let told = Scenario::from_toml_str(&format!(
+        "{gas}[model_gas]\nprofile = [[0.0, 300.0], [2.0, 80.0], [8.0, 0.0]]\n"
+    ))
+    .unwrap();
+    let opening = RunOptions::default();
+    let touched = |s: &Scenario| {
+        let results = run_many(s, &ControllerChoice::Lq, 0..10, &opening).unwrap();
+        Summary::of(&results).contact_velocity_mps.n
+    };
+    assert_eq!(touched(&unseen), 0);
+    assert_eq!(touched(&told), 10);
+}
