@@ -128,3 +128,75 @@ fn bad_files_exit_1_with_the_path() {
     );
     assert!(err.contains("/nonexistent/s.toml"), "{err}");
 }
+
+#[test]
+fn sim_plot_writes_the_lift_diagram_and_the_contact_histogram() {
+    let dir = tempfile::tempdir().unwrap();
+    let lift = dir.path().join("lift.svg");
+    let lift_s = lift.to_str().unwrap();
+    let o = camless(&[
+        "sim", "--rpm", "1500", "--load", "0.6", "--cycles", "2", "--plot", lift_s,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("lift-contact.svg"), "{out}");
+    let svg = std::fs::read_to_string(&lift).unwrap();
+    assert!(
+        svg.starts_with("<svg") || svg.contains("<svg"),
+        "not an SVG"
+    );
+    for label in [
+        "crank angle",
+        "lift [mm]",
+        "cylinder 1",
+        "cylinder 4",
+        "c1.in1",
+        "c4.ex2",
+        "dashed: target open, close",
+    ] {
+        assert!(svg.contains(label), "lift diagram lacks {label:?}");
+    }
+    let contact = std::fs::read_to_string(dir.path().join("lift-contact.svg")).unwrap();
+    for label in [
+        "contact velocity",
+        "contact velocity [m/s]",
+        "landed transitions per bin",
+        "intake",
+        "exhaust",
+    ] {
+        assert!(contact.contains(label), "histogram lacks {label:?}");
+    }
+}
+
+#[test]
+fn sim_plot_must_be_svg() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("x.png");
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--load",
+            "0.6",
+            "--plot",
+            png.to_str().unwrap(),
+        ],
+        2,
+    );
+    assert!(err.contains("--plot") && err.contains(".svg"), "{err}");
+    assert!(!png.exists());
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--load",
+            "0.6",
+            "--plot",
+            "/nonexistent/dir/lift.svg",
+        ],
+        1,
+    );
+    assert!(err.contains("/nonexistent/dir"), "{err}");
+}

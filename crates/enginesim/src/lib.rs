@@ -52,6 +52,48 @@ pub struct SimOptions {
     pub seed: u64,
 }
 
+/// What a simulation records besides its report ([`simulate_traced`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceOptions {
+    /// Record every valve's lift over its cylinder's last planned cycle ([`LiftTrace`]).
+    pub last_cycle_lift: bool,
+    /// Sampling step of the lift trace [s].
+    pub lift_step_s: f64,
+}
+
+impl Default for TraceOptions {
+    /// No trace; a step of 0.1 ms when one is asked for.
+    fn default() -> Self {
+        Self {
+            last_cycle_lift: false,
+            lift_step_s: DEFAULT_LIFT_STEP_S,
+        }
+    }
+}
+
+/// Default sampling step of a lift trace [s].
+pub const DEFAULT_LIFT_STEP_S: f64 = 0.1e-3;
+/// Most samples of one valve's lift trace.
+pub const MAX_LIFT_SAMPLES: f64 = 1e6;
+
+/// One valve's lift over its cylinder's last planned cycle (cycle `cycles - 1`), from the
+/// plant's true armature position: lift = half travel - z (0 on the closed, upper seat).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LiftTrace {
+    pub valve_index: usize,
+    pub valve: String,
+    pub cylinder: u32,
+    pub kind: ValveKind,
+    /// The cylinder's firing TDC that starts the traced cycle [engine crank deg].
+    pub tdc_deg: f64,
+    /// `(crank angle of the cylinder's own cycle [deg], 0..=720, lift [m])`, every
+    /// [`TraceOptions::lift_step_s`] of simulated time.
+    pub samples: Vec<(f64, f64)>,
+    /// The cycle's target `(open, close)` angles of the cylinder's own cycle [deg] (none for a
+    /// deactivated or skipped valve).
+    pub targets: Vec<(f64, f64)>,
+}
+
 /// Why a simulation could not be made (a failed transition is a result, not an error).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -260,6 +302,10 @@ pub struct SimReport {
     /// Every transition, in valve order then time (not serialised with the report).
     #[serde(skip)]
     pub events: Vec<EventRecord>,
+    /// Every valve's lift over the last cycle, in valve order, if [`simulate_traced`] was asked
+    /// for it (empty otherwise; not serialised with the report).
+    #[serde(skip)]
+    pub lift: Vec<LiftTrace>,
 }
 
 /// What one valve's session produced.
@@ -267,6 +313,7 @@ struct ValveRun {
     records: Vec<EventRecord>,
     learned: LearnedTiming,
     closed_at_end: bool,
+    lift: Option<LiftTrace>,
 }
 
 /// Running estimate: `old + gain (new - old)`.
@@ -305,6 +352,26 @@ pub fn simulate_with_progress(
     scenario: &Scenario,
     controller: ControllerChoice,
     op: SimOptions,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<SimReport, SimError> {
+    simulate_traced(
+        config,
+        scenario,
+        controller,
+        op,
+        TraceOptions::default(),
+        progress,
+    )
+}
+
+/// [`simulate_with_progress`], also recording what `trace` asks for. The figures and events
+/// are the same as without a trace: the lift is sampled on copies of the valve's session.
+pub fn simulate_traced(
+    config: &EngineConfig,
+    scenario: &Scenario,
+    controller: ControllerChoice,
+    op: SimOptions,
+    trace: TraceOptions,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<SimReport, SimError> {
     if !(1..=MAX_CYCLES).contains(&op.cycles) {
@@ -373,6 +440,19 @@ pub fn simulate_with_progress(
         .map(|c| if c.is_empty() { 1 } else { 2 * c.len() as u64 })
         .sum();
 
+    if trace.last_cycle_lift {
+        let step = trace.lift_step_s;
+        let cycle_s = crank.time_at(CYCLE_DEG);
+        if !(step.is_finite() && step > 0.0 && cycle_s / step <= MAX_LIFT_SAMPLES) {
+            return Err(SimError::OutOfRange {
+                field: "lift_step_s",
+                value: step.to_string(),
+                expected: format!("positive, at most {MAX_LIFT_SAMPLES} samples a cycle"),
+            });
+        }
+    }
+    let last_cycle = op.cycles - 1;
+
     let deactivated = &plans[0].deactivated;
     let results: Vec<Result<ValveRun, SimError>> = (0..n)
         .into_par_iter()
@@ -380,16 +460,47 @@ pub fn simulate_with_progress(
             let mut valve_bench = bench.clone();
             valve_bench.scenario = &worlds[k];
             let mut session = valve_bench.session(k as u64, DEFAULT_METHOD, Seat::Upper)?;
+            let id = ids[k];
+            let tdc_deg =
+                CYCLE_DEG * last_cycle as f64 + config.phase_deg(id.cylinder).unwrap_or(0.0);
+            let span = trace
+                .last_cycle_lift
+                .then(|| (crank.time_at(tdc_deg), crank.time_at(tdc_deg + CYCLE_DEG)));
+            let mut snapshots = Vec::new();
             let records = fly_valve(
                 &mut session,
                 &crank,
                 &commands[k],
-                &ids[k].to_string(),
+                &id.to_string(),
                 gas_at_open[k],
                 window_s,
                 progress,
                 total_steps,
+                span.map(|s| (s.0, &mut snapshots)),
             );
+            let lift = span.map(|(from_s, to_s)| {
+                snapshots.push(Snapshot {
+                    session: session.clone(),
+                    command: None,
+                });
+                let samples = sample_lift(&snapshots, from_s, to_s, trace.lift_step_s)
+                    .into_iter()
+                    .map(|(t, lift)| ((crank.angle_at(t) - tdc_deg).clamp(0.0, CYCLE_DEG), lift))
+                    .collect();
+                LiftTrace {
+                    valve_index: k,
+                    valve: id.to_string(),
+                    cylinder: id.cylinder,
+                    kind: id.kind,
+                    tdc_deg,
+                    samples,
+                    targets: commands[k]
+                        .iter()
+                        .filter(|c| c.cycle == last_cycle)
+                        .map(|c| (c.open_deg - tdc_deg, c.close_deg - tdc_deg))
+                        .collect(),
+                }
+            });
             session.hold_until(end_s);
             if commands[k].is_empty() {
                 progress(1, total_steps);
@@ -399,18 +510,22 @@ pub fn simulate_with_progress(
                 records: records.0,
                 learned: records.1,
                 closed_at_end: closed,
+                lift,
             })
         })
         .collect();
 
     let mut valves = Vec::with_capacity(n);
     let mut events = Vec::new();
+    let mut lift = Vec::new();
     for (k, result) in results.into_iter().enumerate() {
         let ValveRun {
             records,
             learned,
             closed_at_end,
+            lift: valve_lift,
         } = result?;
+        lift.extend(valve_lift);
         let counts = diagnostics.per_valve.get(k).copied().unwrap_or_default();
         let refs: Vec<&EventRecord> = records.iter().collect();
         let id = ids[k];
@@ -452,14 +567,79 @@ pub fn simulate_with_progress(
         valves,
         total,
         events,
+        lift,
     })
+}
+
+/// Lead of the testbench's transition before its command [s]: a transition first runs the
+/// loop to this long before the command, then to the command (`TRACE_BEFORE_S` of
+/// `camless_testbench::runner`); the lift sampler repeats those steps exactly.
+const TRANSITION_LEAD_S: f64 = 0.5e-3;
+
+/// A copy of a valve's session taken just before a transition was commanded (or, with no
+/// command, after its last one), to sample the lift on without touching the real run.
+struct Snapshot<'a> {
+    session: Session<'a>,
+    /// `(requested command time, actual command time, window)` [s] of the transition flown
+    /// from here; `None` for the last snapshot (the valve only holds after it).
+    command: Option<(f64, f64, f64)>,
+}
+
+/// Lift of the valve [m]: half travel minus the armature position (0 on the upper seat).
+fn lift_of(session: &Session<'_>) -> f64 {
+    session.plant_params().mechanical.half_travel_m - session.plant_state().position_m
+}
+
+/// The valve's lift `(time [s], lift [m])` every `step_s` from `from_s` to `to_s`, sampled on
+/// copies of the snapshots (in time order). Between commands a copy holds on to each sample
+/// time; within a transition every sample is a fresh copy flying the same transition with its
+/// window ending at the sample, which retraces the real run's steps exactly up to there.
+fn sample_lift(snapshots: &[Snapshot<'_>], from_s: f64, to_s: f64, step_s: f64) -> Vec<(f64, f64)> {
+    let n = ((to_s - from_s) / step_s + 1e-9).floor() as u64;
+    let mut out = Vec::with_capacity(n as usize + 1);
+    let mut seg = 0;
+    let mut hold: Option<Session<'_>> = None;
+    let mut lead: Option<Session<'_>> = None;
+    for i in 0..=n {
+        let t = from_s + i as f64 * step_s;
+        // The segment holding t: the first whose transition window ends at or after t.
+        while let Some((_, cmd, w)) = snapshots.get(seg).and_then(|s| s.command) {
+            if t <= cmd + w || seg + 1 == snapshots.len() {
+                break;
+            }
+            seg += 1;
+            hold = None;
+            lead = None;
+        }
+        let Some(snap) = snapshots.get(seg) else {
+            break;
+        };
+        match snap.command {
+            Some((requested, cmd, _)) if t > cmd => {
+                let lead = lead.get_or_insert_with(|| {
+                    let mut s = snap.session.clone();
+                    s.hold_until(cmd - TRANSITION_LEAD_S);
+                    s
+                });
+                let mut s = lead.clone();
+                let _ = s.transition_at(requested, t - cmd);
+                out.push((t, lift_of(&s)));
+            }
+            _ => {
+                let s = hold.get_or_insert_with(|| snap.session.clone());
+                s.hold_until(t);
+                out.push((t, lift_of(s)));
+            }
+        }
+    }
+    out
 }
 
 /// The valve side of one valve: every planned event as an opening and a closing, commanded
 /// from the crank and the running estimates, which each measured transition updates.
 #[allow(clippy::too_many_arguments)]
-fn fly_valve(
-    session: &mut Session<'_>,
+fn fly_valve<'a>(
+    session: &mut Session<'a>,
     crank: &Crank,
     commands: &[&ValveCommand],
     name: &str,
@@ -467,6 +647,7 @@ fn fly_valve(
     window_s: f64,
     progress: &(dyn Fn(u64, u64) + Sync),
     total_steps: u64,
+    mut trace: Option<(f64, &mut Vec<Snapshot<'a>>)>,
 ) -> (Vec<EventRecord>, LearnedTiming) {
     let d = ValveTiming::default();
     let mut open_r = d.release_delay_s;
@@ -480,7 +661,9 @@ fn fly_valve(
         let t_open = open_cmd(cmd, open_r);
         let t_close = crank.time_at(cmd.close_deg) - close_r - close_t;
         let w = (t_close - t_open).min(window_s).max(MIN_WINDOW_S);
+        let snap = snapshot(&mut trace, session, t_open, w);
         let o = session.transition_at(t_open, w);
+        keep(&mut trace, snap, t_open, o.command_s, w);
         let rec = record(crank, cmd, name, EventKind::Open, &o, gas_at_open_n);
         learn(&mut open_r, &mut open_t, &o);
         records.push(rec);
@@ -489,7 +672,9 @@ fn fly_valve(
         // Closing: land on the closed seat at the close angle.
         let next = commands.get(j + 1).map(|c| open_cmd(c, open_r));
         let w = next.map_or(window_s, |t| (t - t_close).min(window_s).max(MIN_WINDOW_S));
+        let snap = snapshot(&mut trace, session, t_close, w);
         let o = session.transition_at(t_close, w);
+        keep(&mut trace, snap, t_close, o.command_s, w);
         let rec = record(crank, cmd, name, EventKind::Close, &o, 0.0);
         learn(&mut close_r, &mut close_t, &o);
         records.push(rec);
@@ -504,6 +689,34 @@ fn fly_valve(
             close_transition_ms: close_t * 1e3,
         },
     )
+}
+
+/// A copy of the session before a transition whose window may reach into the traced span
+/// (which starts at `trace.0`).
+fn snapshot<'a>(
+    trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    session: &Session<'a>,
+    command_s: f64,
+    window_s: f64,
+) -> Option<Session<'a>> {
+    let (from_s, _) = trace.as_ref()?;
+    // The command lands on the next controller sample: allow a millisecond for it.
+    (command_s + window_s + 1e-3 >= *from_s).then(|| session.clone())
+}
+
+fn keep<'a>(
+    trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    snap: Option<Session<'a>>,
+    requested_s: f64,
+    command_s: f64,
+    window_s: f64,
+) {
+    if let (Some((_, list)), Some(session)) = (trace.as_mut(), snap) {
+        list.push(Snapshot {
+            session,
+            command: Some((requested_s, command_s, window_s)),
+        });
+    }
 }
 
 fn record(
@@ -545,5 +758,120 @@ fn record(
         degraded: cmd.action == camless_engine::EventAction::Degraded,
         clearance_flag: kind == EventKind::Open && cmd.clearance.interferes,
         failures: o.failures,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn op(load: f64, cycles: u64) -> SimOptions {
+        SimOptions {
+            rpm: 1500.0,
+            load,
+            cycles,
+            seed: 3,
+        }
+    }
+
+    fn traced(load: f64, cycles: u64) -> SimReport {
+        let trace = TraceOptions {
+            last_cycle_lift: true,
+            ..TraceOptions::default()
+        };
+        simulate_traced(
+            &EngineConfig::default(),
+            &Scenario::paper(),
+            ControllerChoice::Lq,
+            op(load, cycles),
+            trace,
+            &|_, _| {},
+        )
+        .expect("traced simulation")
+    }
+
+    #[test]
+    fn the_lift_trace_changes_nothing_and_follows_the_seat_events() {
+        let config = EngineConfig::default();
+        let scenario = Scenario::paper();
+        let plain = simulate(&config, &scenario, ControllerChoice::Lq, op(0.6, 2)).unwrap();
+        assert!(plain.lift.is_empty());
+        let mut report = traced(0.6, 2);
+        assert_eq!(report.lift.len(), 16);
+        let cycle_s = Crank::constant(1500.0).unwrap().time_at(CYCLE_DEG);
+        let n = (cycle_s / DEFAULT_LIFT_STEP_S + 1e-9).floor() as usize + 1;
+        let half_travel_mm = scenario.model.mechanical.half_travel_m * 1e3;
+        for (k, t) in report.lift.iter().enumerate() {
+            assert_eq!(t.valve_index, k);
+            assert_eq!(t.samples.len(), n, "{}", t.valve);
+            assert_eq!(t.targets.len(), 1, "{}", t.valve);
+            assert!(t.samples.windows(2).all(|w| w[1].0 > w[0].0));
+            assert!(t.samples[0].0.abs() < 1e-9 && t.samples[n - 1].0 <= CYCLE_DEG);
+            for &(_, lift) in &t.samples {
+                let mm = lift * 1e3;
+                assert!((-0.05..=2.0 * half_travel_mm + 0.05).contains(&mm), "{mm}");
+            }
+        }
+        // Each intake valve: closed before its departure, lifting after it, fully open in the
+        // middle of the event, closed again after its landing (the event records' angles;
+        // samples every 0.9 crank deg at 1500 rpm).
+        let lift_at = |t: &LiftTrace, deg: f64| {
+            let j = t
+                .samples
+                .iter()
+                .position(|s| s.0 >= deg)
+                .unwrap_or(t.samples.len() - 1);
+            t.samples[j].1 * 1e3
+        };
+        for t in report.lift.iter().filter(|t| t.kind == ValveKind::Intake) {
+            let ev = |kind| {
+                report
+                    .events
+                    .iter()
+                    .find(|e| e.valve_index == t.valve_index && e.cycle == 1 && e.kind == kind)
+                    .unwrap()
+            };
+            let (open, close) = (ev(EventKind::Open), ev(EventKind::Close));
+            assert!(!close.failed(), "{}", t.valve);
+            let depart = open.depart_deg.unwrap() - t.tdc_deg;
+            let touch = close.touch_deg.unwrap() - t.tdc_deg;
+            assert!(lift_at(t, depart - 1.0) < 0.01, "{}", t.valve);
+            assert!(lift_at(t, depart + 6.0) > 0.1, "{}", t.valve);
+            let mid = lift_at(t, 0.5 * (depart + touch));
+            assert!(mid > 2.0 * half_travel_mm - 0.1, "{}: {mid}", t.valve);
+            assert!(lift_at(t, touch - 6.0) > 0.1, "{}", t.valve);
+            assert!(lift_at(t, touch + 10.0) < 0.05, "{}", t.valve);
+        }
+        report.lift.clear();
+        assert_eq!(report, plain);
+    }
+
+    #[test]
+    fn deactivated_valves_trace_a_closed_valve_and_a_bad_step_is_refused() {
+        let report = traced(0.2, 1);
+        for t in report.lift.iter().filter(|t| [2, 3].contains(&t.cylinder)) {
+            assert!(t.targets.is_empty(), "{}", t.valve);
+            assert!(t.samples.iter().all(|s| s.1.abs() < 1e-5), "{}", t.valve);
+        }
+        let err = simulate_traced(
+            &EngineConfig::default(),
+            &Scenario::paper(),
+            ControllerChoice::Lq,
+            op(0.6, 1),
+            TraceOptions {
+                last_cycle_lift: true,
+                lift_step_s: 0.0,
+            },
+            &|_, _| {},
+        )
+        .unwrap_err();
+        assert!(matches!(
+            err,
+            SimError::OutOfRange {
+                field: "lift_step_s",
+                ..
+            }
+        ));
     }
 }
