@@ -4,40 +4,11 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::*;
+
 use camless_physics::ActuatorParams;
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn camless(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_camless"))
-        .args(args)
-        .output()
-        .expect("the camless binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = camless(args);
-    assert!(
-        o.status.success(),
-        "camless {args:?} failed: {}\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-/// Runs a command that must fail with `code`, without a panic; returns stderr.
-fn fails(args: &[&str], code: i32) -> String {
-    let o = camless(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(code), "camless {args:?}: {err}");
-    assert!(
-        !err.contains("panicked"),
-        "camless {args:?} panicked: {err}"
-    );
-    assert!(err.starts_with("error:"), "camless {args:?}: {err}");
-    err
-}
 
 /// A directory with the four synthetic data sets of the nominal actuator.
 fn bench() -> tempfile::TempDir {

@@ -3,64 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::process::{Command, Output};
-
-const POINTS: [&str; 20] = [
-    "nominal",
-    "mass -15%",
-    "mass +15%",
-    "springs -15%",
-    "springs +15%",
-    "resistance -15%",
-    "resistance +15%",
-    "k1 -10%",
-    "k1 +10%",
-    "k2 -10%",
-    "k2 +10%",
-    "force_max -10%",
-    "force_max +10%",
-    "chi2_min -10%",
-    "chi2_min +10%",
-    "position noise 10 um",
-    "supply 160 V",
-    "supply 200 V",
-    "gas profile 300-80-0 N",
-    "gas 300 N",
-];
-
-fn camless(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_camless"))
-        .args(args)
-        .output()
-        .expect("the camless binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = camless(args);
-    assert!(
-        o.status.success(),
-        "camless {args:?} failed: {}\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(args: &[&str], code: i32) -> String {
-    let o = camless(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(code), "camless {args:?}: {err}");
-    assert!(
-        !err.contains("panicked"),
-        "camless {args:?} panicked: {err}"
-    );
-    assert!(err.starts_with("error:"), "camless {args:?}: {err}");
-    err
-}
-
-fn json(text: &str) -> serde_json::Value {
-    serde_json::from_str(text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
-}
+mod common;
+use common::*;
 
 #[test]
 fn robustness_json_has_every_grid_point() {
@@ -75,7 +19,11 @@ fn robustness_json_has_every_grid_point() {
     ]));
     let rows = v.as_array().unwrap_or_else(|| panic!("not an array: {v}"));
     let names: Vec<&str> = rows.iter().map(|r| r["point"].as_str().unwrap()).collect();
-    assert_eq!(names, POINTS);
+    // The grid's own points, in order (crates/testbench/tests/robustness.rs pins their names).
+    let grid = camless_testbench::grid(&camless_testbench::Scenario::paper());
+    let expected: Vec<&str> = grid.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(expected.len(), 20);
+    assert_eq!(names, expected);
     for r in rows {
         for key in [
             "point",

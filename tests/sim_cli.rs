@@ -3,26 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::process::{Command, Output};
-
-fn camless(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_camless"))
-        .args(args)
-        .output()
-        .expect("the camless binary runs")
-}
-
-fn fails(args: &[&str], code: i32) -> String {
-    let o = camless(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(code), "camless {args:?}: {err}");
-    assert!(
-        !err.contains("panicked"),
-        "camless {args:?} panicked: {err}"
-    );
-    assert!(err.starts_with("error:"), "camless {args:?}: {err}");
-    err
-}
+mod common;
+use common::*;
 
 #[test]
 fn sim_json_has_an_entry_per_valve_of_the_i4() {

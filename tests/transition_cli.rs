@@ -3,65 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn camless(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_camless"))
-        .args(args)
-        .output()
-        .expect("the camless binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = camless(args);
-    assert!(
-        o.status.success(),
-        "camless {args:?} failed: {}\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn fails(args: &[&str], code: i32) -> String {
-    let o = camless(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(code), "camless {args:?}: {err}");
-    assert!(
-        !err.contains("panicked"),
-        "camless {args:?} panicked: {err}"
-    );
-    assert!(err.starts_with("error:"), "camless {args:?}: {err}");
-    err
-}
-
-fn json(text: &str) -> serde_json::Value {
-    serde_json::from_str(text).unwrap_or_else(|e| panic!("not JSON ({e}): {text}"))
-}
-
-fn has_keys(v: &serde_json::Value, keys: &[&str]) {
-    for k in keys {
-        assert!(v.get(k).is_some(), "missing key {k:?} in {v}");
-    }
-}
-
-fn assert_svg(path: &Path, labels: &[&str]) {
-    let svg = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{} not written: {e}", path.display()));
-    assert!(
-        svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
-        "{}",
-        path.display()
-    );
-    for l in labels {
-        assert!(svg.contains(l), "{} lacks {l:?}", path.display());
-    }
-}
-
-fn repo_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
-}
+mod common;
+use common::*;
 
 const STAT_KEYS: [&str; 6] = ["mean", "std", "max", "min", "p99", "failures"];
 
