@@ -95,14 +95,9 @@ pub struct LearningGrid {
     pub window_m: f64,
     /// How long the reference takes over it [s].
     pub window_s: f64,
-    /// Weighted-error change per unit of flux offset in the model [m/Wb] (negative: more flux
-    /// runs ahead).
-    pub sensitivity_m_per_wb: f64,
     /// Change of the approach speed through the band per unit of flux offset in the model
     /// [m/s per Wb].
     pub approach_sensitivity_mps_per_wb: f64,
-    /// The plan's approach speed through the band [m/s].
-    pub approach_speed_mps: f64,
 }
 
 /// What the learning has learned for one direction.

@@ -236,11 +236,8 @@ impl Observer {
             if k > 0.0 {
                 let mag = &self.model.magnet;
                 let (xu, xl) = (z0 - self.y[0], z0 + self.y[0]);
-                let iu_hat = current_of_flux(mag, xu, self.y[2]);
-                let il_hat = current_of_flux(mag, xl, self.y[3]);
                 let target_u = flux_of_current(mag, xu, iu.max(0.0));
                 let target_l = flux_of_current(mag, xl, il.max(0.0));
-                let _ = (iu_hat, il_hat);
                 self.y[2] += k * (target_u - self.y[2]);
                 self.y[3] += k * (target_l - self.y[3]);
             }

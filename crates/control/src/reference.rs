@@ -16,7 +16,7 @@
 //! the contact velocity asked for. The forward flight, sampled, is the reference of the
 //! feedback (speed against position) and the time base of the learning.
 
-use crate::learning::{ApproachFit, ErrorSampler, LearningGrid};
+use crate::learning::{ApproachFit, LearningGrid};
 use camless_physics::actuator::PlantInput;
 use camless_physics::identify::blocked_flux_linkage;
 use camless_physics::{
@@ -235,8 +235,9 @@ const BOOST_EXPONENT: f64 = 0.3;
 /// below 1) [Wb/m].
 const MAX_FLUX_SLOPE_WB_PER_M: f64 = 2_000.0;
 
-/// The discrete flux loop the controller runs, which the plan is flown with too: so that on a
-/// plant exactly like the model the controller reproduces the reference, delay included.
+/// The discrete flux loop the plan is flown with, at the controller's sample rate, computation
+/// delay and flux gains, so that the recorded reference is what a sampled, delayed loop can
+/// actually fly (the controller then tracks that recorded flux by position).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FluxLoop {
     /// Sample period of the controller [s].
@@ -253,8 +254,9 @@ pub struct FluxLoop {
     pub supply_v: f64,
 }
 
-/// Gain of the loop that holds the released coil's current at zero after the pulse [V/A].
-pub const RELEASE_ZERO_V_PER_A: f64 = 400.0;
+/// Gain of the proportional coil-current law [V/A] (the released coil held at zero after the
+/// pulse, the start-up and recovery pulls), in the plan and in the controller alike.
+pub const CURRENT_LAW_V_PER_A: f64 = 400.0;
 
 /// Commands the flux loop keeps for its pipeline (the computation delay).
 pub const FLUX_LOOP_PIPELINE: usize = 4;
@@ -265,7 +267,7 @@ impl FluxLoop {
     /// the flux predicted over the commands still in the pipeline (newest first).
     #[allow(clippy::too_many_arguments)]
     #[inline]
-    pub fn voltage(
+    fn voltage(
         &self,
         schedule: &FluxSchedule,
         resistance_ohm: f64,
@@ -275,14 +277,11 @@ impl FluxLoop {
         flux: f64,
         current: f64,
         pipeline: &[f64],
-        flux_offset_wb: f64,
-        flux_scale: f64,
     ) -> f64 {
         let lead = (self.delay_samples as f64 + 0.5) * self.dt_s;
         let s_ahead = (s + speed * lead).min(z0);
         let gap_ahead = z0 - s_ahead;
         let (target, slope) = schedule.at_gap(gap_ahead);
-        let (target, slope) = (target * flux_scale, slope * flux_scale);
         let n = self.delay_samples.min(pipeline.len());
         let flux_pred = flux
             + pipeline[..n]
@@ -294,9 +293,7 @@ impl FluxLoop {
         } else {
             self.far_gain_v_per_wb
         };
-        let u = resistance_ohm * current
-            + slope * speed.max(0.0)
-            + gain * (target + flux_offset_wb - flux_pred);
+        let u = resistance_ohm * current + slope * speed.max(0.0) + gain * (target - flux_pred);
         let u = if gap_ahead < schedule.boost_gap_m {
             u.min(self.boost_voltage_v)
         } else {
@@ -357,7 +354,7 @@ fn fly(
             (r * ic + 0.5 / flux_loop.dt_s * (schedule.touch_wb - flux)).clamp(-vs, vs)
         } else {
             let pipeline: [f64; FLUX_LOOP_PIPELINE] = core::array::from_fn(|j| issued[j].0);
-            flux_loop.voltage(schedule, r, z0, s, speed, flux, ic, &pipeline, 0.0, 1.0)
+            flux_loop.voltage(schedule, r, z0, s, speed, flux, ic, &pipeline)
         };
         issued.copy_within(0..FLUX_LOOP_PIPELINE, 1);
         // The releasing coil as the controller drives it: the reverse pulse, then its current
@@ -365,7 +362,7 @@ fn fly(
         let release = if pulse {
             -vs
         } else {
-            (-RELEASE_ZERO_V_PER_A * a.state.current(from)).clamp(-vs, vs)
+            (-CURRENT_LAW_V_PER_A * a.state.current(from)).clamp(-vs, vs)
         };
         issued[0] = (vc, release);
         let (v_catch, v_release) = issued[flux_loop.delay_samples.min(FLUX_LOOP_PIPELINE)];
@@ -541,39 +538,14 @@ impl Reference {
         let entry_s = crossing(z0 - window_m);
         let touch_s = self.release_delay_s + self.transition_s;
         let window_s = (touch_s - entry_s).max(1e-6);
-        // The model flown with the whole schedule raised by a small offset: how far ahead of
-        // the reference it runs over the window.
+        // The model flown with the whole schedule raised by a small offset.
         let delta = 2e-3;
         let raised = FluxSchedule {
             coast_wb: self.coast_flux_wb + delta,
             touch_wb: self.touch_flux_wb + delta,
             boost_gap_m: self.boost_gap_m,
         };
-        let (touch, depart, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
-        let touch_at = match (touch, depart) {
-            (Some((t, _)), Some(d)) => t + d,
-            _ => f64::INFINITY,
-        };
-        let grid = LearningGrid {
-            window_m,
-            window_s,
-            sensitivity_m_per_wb: 0.0,
-            approach_sensitivity_mps_per_wb: 0.0,
-            approach_speed_mps: 0.0,
-        };
-        let mut sampler = ErrorSampler::default();
-        let mut landed = false;
-        for w in trace.windows(2) {
-            let (p, q) = (w[0], w[1]);
-            if q.0 >= touch_at {
-                landed = true;
-                break;
-            }
-            let v_ref = self.at_position(q.1).velocity_mps;
-            sampler.observe(&grid, z0, q.0 - p.0, q.1, q.2, v_ref);
-        }
-        let e = sampler.finish(&grid, landed);
-        // The speed where the flight passes the learning gap, raised against planned.
+        let (_, _, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
         // The approach speed the position sensor would see, planned and raised, fitted the
         // same way as in flight (samples at the controller's rate).
         let band_speed = |samples: &mut dyn Iterator<Item = (f64, f64)>| {
@@ -595,19 +567,9 @@ impl Reference {
         let v_raised =
             band_speed(&mut trace.iter().step_by(every).map(|p| (p.0, p.1))).unwrap_or(v_plan);
         LearningGrid {
-            sensitivity_m_per_wb: e / delta,
+            window_m,
+            window_s,
             approach_sensitivity_mps_per_wb: (v_raised - v_plan) / delta,
-            approach_speed_mps: v_plan,
-            ..grid
-        }
-    }
-
-    /// The flux schedule the plan flies.
-    pub fn schedule(&self) -> FluxSchedule {
-        FluxSchedule {
-            coast_wb: self.coast_flux_wb,
-            touch_wb: self.touch_flux_wb,
-            boost_gap_m: self.boost_gap_m,
         }
     }
 

@@ -6,7 +6,7 @@ use crate::learning::{ApproachFit, ErrorSampler, LearnedTable, LearningGrid, MAX
 use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
 use crate::reference::{
-    FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE, RELEASE_ZERO_V_PER_A,
+    FluxLoop, Reference, ReferenceError, ReferencePlan, CURRENT_LAW_V_PER_A, FLUX_LOOP_PIPELINE,
 };
 use crate::{CoilCommand, Measurement, Seat};
 use camless_physics::ActuatorParams;
@@ -341,8 +341,6 @@ const MAX_STEP_WB: f64 = 0.004;
 /// the magnet's force exceeds the springs' at every gap of the travel (497 N against 0 at
 /// neutral, 889 N against 316 N at 3 mm, saturated F_max against 1264 N on the seat).
 const START_UP_PULL_A: f64 = 20.0;
-/// Start-up: proportional gain of the coil current law [V/A].
-const START_UP_LOOP_V_PER_A: f64 = 400.0;
 /// A start-up that has not landed this long after it began has failed [s].
 const START_UP_TIMEOUT_S: f64 = 0.2;
 
@@ -784,7 +782,6 @@ impl ValveController {
                 CoilCommand::default().with(seat, v)
             }
             Phase::StartingUp { since_s } => {
-                let est = *self.observer.state();
                 let gap = z0 - m.position_m;
                 if gap < self.config.landing_window_m {
                     self.landing_count += 1;
@@ -808,15 +805,9 @@ impl ValveController {
                 // out-pulls the springs all the way (its force grows as the gap closes faster
                 // than theirs), so no swing-up is needed with this actuator; the landing is
                 // hard, once. The estimate is kept up to date for the holding that follows.
-                let _ = est;
-                let (i_upper, i_lower) = (START_UP_PULL_A, 0.0);
-                let r = self.model.magnet.resistance_ohm;
-                let current_law = |target: f64, measured: f64| {
-                    (r * target + START_UP_LOOP_V_PER_A * (target - measured)).clamp(-vs, vs)
-                };
                 CoilCommand {
-                    voltage_upper_v: current_law(i_upper, m.current_upper_a),
-                    voltage_lower_v: current_law(i_lower, m.current_lower_a),
+                    voltage_upper_v: self.current_law(START_UP_PULL_A, m.current_upper_a),
+                    voltage_lower_v: self.current_law(0.0, m.current_lower_a),
                 }
             }
             Phase::Recovering { to, since_s } => {
@@ -827,12 +818,7 @@ impl ValveController {
                 }
                 // The start-up pull: at that current the magnet out-pulls the springs from
                 // anywhere in the travel, wherever the lost armature swings.
-                let r = self.model.magnet.resistance_ohm;
-                let target = START_UP_PULL_A;
-                let v =
-                    (r * target + START_UP_LOOP_V_PER_A * (target - m.current(to))).clamp(-vs, vs);
-                let _ = dt;
-                CoilCommand::default().with(to, v)
+                CoilCommand::default().with(to, self.current_law(START_UP_PULL_A, m.current(to)))
             }
         }
     }
@@ -997,8 +983,17 @@ impl ValveController {
         if self.pulse_active {
             -vs
         } else {
-            (-RELEASE_ZERO_V_PER_A * current).clamp(-vs, vs)
+            self.current_law(0.0, current)
         }
+    }
+
+    /// A proportional coil-current law, r i_ref + k (i_ref - i), within the supply: the coil
+    /// reaches the target as fast as the supply allows (the loop saturates until it is close).
+    fn current_law(&self, target_a: f64, measured_a: f64) -> f64 {
+        let vs = self.model.driver.supply_v;
+        (self.model.magnet.resistance_ohm * target_a
+            + CURRENT_LAW_V_PER_A * (target_a - measured_a))
+            .clamp(-vs, vs)
     }
 
     /// Counts the samples the armature is measured off `seat` by more than the lost distance;

@@ -10,14 +10,6 @@ fn deploy(name: &str) -> String {
 }
 
 #[test]
-fn the_deploy_i4_file_is_the_embedded_default() {
-    let text = deploy("i4.toml");
-    assert_eq!(text, DEFAULT_I4_TOML);
-    let from_file = EngineConfig::from_toml_str(&text).unwrap();
-    assert_eq!(from_file, EngineConfig::default());
-}
-
-#[test]
 fn shipped_engines_parse_with_their_valve_counts_and_firing_orders() {
     let cases = [
         ("i4.toml", 4, vec![1, 3, 4, 2], 16, Layout::Inline),

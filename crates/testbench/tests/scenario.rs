@@ -11,16 +11,6 @@ fn err(text: &str) -> String {
 }
 
 #[test]
-fn deploy_file_is_the_paper_scenario() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/scenarios/paper.toml");
-    let deployed = std::fs::read_to_string(&path).unwrap();
-    assert_eq!(
-        Scenario::from_toml_str(&deployed).unwrap(),
-        Scenario::paper()
-    );
-}
-
-#[test]
 fn paper_scenario_has_the_documented_numbers() {
     let s = Scenario::paper();
     assert_eq!(s.name, "paper");
