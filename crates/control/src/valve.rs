@@ -567,9 +567,11 @@ impl ValveController {
     }
 
     /// Asks for a transition to the other seat, released at the first sample at or after
-    /// `at_s`. Ignored unless the valve is holding.
+    /// `at_s`. Accepted while holding or landing (a release due during the landing phase ends
+    /// it early: at high engine speed the next edge can follow a touch within the landing
+    /// time); ignored in flight, release, start-up and recovery.
     pub fn request_transition(&mut self, at_s: f64) {
-        if matches!(self.phase, Phase::Holding { .. }) {
+        if matches!(self.phase, Phase::Holding { .. } | Phase::Landing { .. }) {
             self.pending_release_s = Some(at_s);
         }
     }
@@ -771,7 +773,10 @@ impl ValveController {
                     };
                     return self.control(m);
                 }
-                if m.time_s - since_s >= self.config.landing_s {
+                let release_due = self
+                    .pending_release_s
+                    .is_some_and(|at| m.time_s + 1e-12 >= at);
+                if release_due || m.time_s - since_s >= self.config.landing_s {
                     self.phase = Phase::Holding { seat };
                     self.finished = Some(self.log);
                     return self.control(m);

@@ -32,6 +32,8 @@ use serde::Serialize;
 
 /// Points of the blowdown lift profile handed to the plant (0 to full lift).
 const GAS_PROFILE_POINTS: usize = 33;
+/// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
+const BELIEF_PROFILE_POINTS: usize = 8;
 /// Weight of a new measurement in a valve's running timing estimates.
 pub const ESTIMATE_GAIN: f64 = 0.5;
 /// Shortest measuring window of a transition [s] (when commands crowd each other).
@@ -273,6 +275,9 @@ pub struct ValveReport {
     pub closed_at_end: bool,
     /// Gas force against an opening at its start [N] (exhaust; 0 for intake).
     pub gas_force_at_open_n: f64,
+    /// The controller planned its catch for this blowdown (false for intake valves, and for an
+    /// exhaust valve whose blowdown no catching plan can make up: it flies the ordinary plan).
+    pub gas_planned: bool,
     pub learned: LearnedTiming,
     #[serde(flatten)]
     pub figures: Figures,
@@ -428,11 +433,53 @@ pub fn simulate_traced(
                 force_n: None,
                 profile: Some(profile),
             };
+            // The scheduler hands the same blowdown to the valve's controller, which plans its
+            // catching flux for it (the controller's belief holds fewer points).
+            world.model_gas = GasForce {
+                force_n: None,
+                profile: Some(first.lift_profile(
+                    full_lift_m,
+                    defaults.transition_s,
+                    BELIEF_PROFILE_POINTS,
+                )),
+            };
         }
         worlds.push(world);
     }
 
-    let bench = Testbench::new(&base, controller)?;
+    // One controller design per distinct world (intake valves share the scenario's; exhaust
+    // valves share the blowdown's, which the LQ reference is planned for).
+    let mut designs: Vec<(usize, Testbench)> = Vec::new();
+    let mut design_of = vec![0; n];
+    for k in 0..n {
+        let found = designs
+            .iter()
+            .position(|(w, _)| worlds[*w].model_gas == worlds[k].model_gas);
+        design_of[k] = match found {
+            Some(d) => d,
+            None => {
+                let bench = match Testbench::new(&worlds[k], controller) {
+                    Ok(b) => b,
+                    // No catching plan exists for this blowdown (the magnet cannot make up its
+                    // work): the controller flies its ordinary plan and is not told, which the
+                    // report says per valve (`gas_planned`).
+                    Err(RunError::Design(_)) if worlds[k].model_gas != GasForce::none() => {
+                        Testbench::new(&base, controller)?
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                designs.push((k, bench));
+                designs.len() - 1
+            }
+        };
+    }
+    let gas_planned: Vec<bool> = (0..n)
+        .map(|k| {
+            let bench = &designs[design_of[k]].1;
+            worlds[k].model_gas != GasForce::none()
+                && bench.scenario.model_gas == worlds[k].model_gas
+        })
+        .collect();
     let window_s = scenario.transition.window_ms * 1e-3;
     let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
     let total_steps: u64 = commands
@@ -457,7 +504,7 @@ pub fn simulate_traced(
     let results: Vec<Result<ValveRun, SimError>> = (0..n)
         .into_par_iter()
         .map(|k| {
-            let mut valve_bench = bench.clone();
+            let mut valve_bench = designs[design_of[k]].1.clone();
             valve_bench.scenario = &worlds[k];
             let mut session = valve_bench.session(k as u64, DEFAULT_METHOD, Seat::Upper)?;
             let id = ids[k];
@@ -539,6 +586,7 @@ pub fn simulate_traced(
                 .unwrap_or(false),
             closed_at_end,
             gas_force_at_open_n: gas_at_open[k],
+            gas_planned: gas_planned[k],
             learned,
             figures: Figures::of(&refs, &counts),
         });
@@ -655,11 +703,15 @@ fn fly_valve<'a>(
     let mut close_r = d.release_delay_s;
     let mut close_t = d.transition_s;
     let mut records = Vec::with_capacity(2 * commands.len());
-    let open_cmd = |cmd: &ValveCommand, r: f64| crank.time_at(cmd.open_deg) - r;
+    // A command takes effect at the first controller sample at or after the time it is given
+    // for; asking half a sample early makes that the sample nearest the ideal instant, so the
+    // sampling adds no bias to the timing error (only +-half a sample of spread).
+    let half_tick = 0.5 * session.sample_period_s();
+    let open_cmd = |cmd: &ValveCommand, r: f64| crank.time_at(cmd.open_deg) - r - half_tick;
     for (j, cmd) in commands.iter().enumerate() {
         // Opening: leave the closed seat at the open angle.
         let t_open = open_cmd(cmd, open_r);
-        let t_close = crank.time_at(cmd.close_deg) - close_r - close_t;
+        let t_close = crank.time_at(cmd.close_deg) - close_r - close_t - half_tick;
         let w = (t_close - t_open).min(window_s).max(MIN_WINDOW_S);
         let snap = snapshot(&mut trace, session, t_open, w);
         let o = session.transition_at(t_open, w);

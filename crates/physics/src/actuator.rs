@@ -249,25 +249,29 @@ pub fn derivatives(p: &ActuatorParams, contact: Contact, y: &Vector, u: &PlantIn
     let mag = &p.magnet;
     let z0 = mech.half_travel_m;
     let (xu, xl) = (z0 - z, z0 + z);
-    let v_eff = if contact == Contact::Free { v } else { 0.0 };
+    let power = u.voltage_upper_v * iu + u.voltage_lower_v * il;
+    let (diu, dil) = (mag.resistance_ohm * iu, mag.resistance_ohm * il);
+    let Contact::Free = contact else {
+        // Seated: no motion, so no motional voltage and no force to integrate (the seat force
+        // is checked at the step ends by `finish_step`). Most of an engine valve's life is
+        // spent here; skipping the force law halves the cost of a held step.
+        let diu = (u.voltage_upper_v - diu) / mag.chi2(xu, iu);
+        let dil = (u.voltage_lower_v - dil) / mag.chi2(xl, il);
+        return [0.0, 0.0, diu, dil, power];
+    };
     let (fu, chi1u) = mag.force_and_chi1(xu, iu);
     let (fl, chi1l) = mag.force_and_chi1(xl, il);
     // dlambda/dt = -chi1 dx/dt + chi2 di/dt, with dx_u/dt = -v and dx_l/dt = +v.
-    let diu = (u.voltage_upper_v - mag.resistance_ohm * iu - chi1u * v_eff) / mag.chi2(xu, iu);
-    let dil = (u.voltage_lower_v - mag.resistance_ohm * il + chi1l * v_eff) / mag.chi2(xl, il);
-    let power = u.voltage_upper_v * iu + u.voltage_lower_v * il;
-    let dv = match contact {
-        Contact::Free => {
-            (fu - fl
-                - 2.0 * mech.spring_n_per_m * z
-                - mech.damping_n_s_per_m * v
-                - mech.friction_n * (v / FRICTION_SMOOTHING_MPS).tanh()
-                + u.gas_force_n)
-                / mech.mass_kg
-        }
-        Contact::Seated(_) => 0.0,
-    };
-    [v_eff, dv, diu, dil, power]
+    let diu = (u.voltage_upper_v - diu - chi1u * v) / mag.chi2(xu, iu);
+    let dil = (u.voltage_lower_v - dil + chi1l * v) / mag.chi2(xl, il);
+    let dv = (fu
+        - fl
+        - 2.0 * mech.spring_n_per_m * z
+        - mech.damping_n_s_per_m * v
+        - mech.friction_n * (v / FRICTION_SMOOTHING_MPS).tanh()
+        + u.gas_force_n)
+        / mech.mass_kg;
+    [v, dv, diu, dil, power]
 }
 
 /// Net force pressing the armature onto `seat`, friction not counted [N]. Below -F_f it leaves.
@@ -292,6 +296,30 @@ pub struct Actuator {
     pub rejected_steps: u64,
     /// Steps taken (accepted), for cost measurements.
     pub accepted_steps: u64,
+    /// Extremes over the accepted steps since the last [`Actuator::take_excursion`].
+    excursion: Excursion,
+}
+
+/// Extremes of the state over the accepted steps of an interval: what a monitor would see
+/// sampling at every step, without cutting the integration into short intervals to look.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Excursion {
+    /// Largest |current| of either coil [A].
+    pub peak_current_a: f64,
+    /// Lowest and highest armature position [m], since the last seat touch if one happened in
+    /// the interval (so a rebound is measured from the seat it left).
+    pub min_position_m: f64,
+    pub max_position_m: f64,
+}
+
+impl Excursion {
+    fn at(state: &ActuatorState) -> Self {
+        Self {
+            peak_current_a: state.current_upper_a.abs().max(state.current_lower_a.abs()),
+            min_position_m: state.position_m,
+            max_position_m: state.position_m,
+        }
+    }
 }
 
 impl Actuator {
@@ -307,6 +335,7 @@ impl Actuator {
             adaptive_step_s,
             rejected_steps: 0,
             accepted_steps: 0,
+            excursion: Excursion::at(&state),
         }
     }
 
@@ -327,7 +356,16 @@ impl Actuator {
                 Method::DormandPrince {
                     tolerance,
                     max_step_s,
-                } => self.adaptive_step(remaining, tolerance, max_step_s, input),
+                } => {
+                    // A seated armature does not move: only the coil currents evolve, smoothly,
+                    // and the seat force is checked at the step end, so the error control alone
+                    // sets the step (the cap is for locating events in flight).
+                    let cap = match self.state.contact {
+                        Contact::Free => max_step_s,
+                        Contact::Seated(_) => remaining,
+                    };
+                    self.adaptive_step(remaining, tolerance, cap, input)
+                }
             };
             self.accepted_steps += 1;
             self.finish_step(h, y1, input, &mut events);
@@ -437,6 +475,8 @@ impl Actuator {
                 let rebound_speed = p.mechanical.restitution * impact;
                 let rebound = rebound_speed >= REST_VELOCITY_MPS;
                 self.commit(t0 + theta, &y);
+                self.excursion.min_position_m = y[0];
+                self.excursion.max_position_m = y[0];
                 events.push(SeatEvent::Touch {
                     time_s: t0 + theta,
                     seat,
@@ -489,6 +529,16 @@ impl Actuator {
     fn commit(&mut self, t: f64, y: &Vector) {
         self.state.set_vector(y);
         self.state.time_s = t;
+        let e = &mut self.excursion;
+        e.peak_current_a = e.peak_current_a.max(y[2].abs()).max(y[3].abs());
+        e.min_position_m = e.min_position_m.min(y[0]);
+        e.max_position_m = e.max_position_m.max(y[0]);
+    }
+
+    /// The extremes since the last call (or since the plant was made), restarting them from
+    /// the state now.
+    pub fn take_excursion(&mut self) -> Excursion {
+        std::mem::replace(&mut self.excursion, Excursion::at(&self.state))
     }
 
     /// Mechanical energy: kinetic plus the two springs' potential relative to mid travel [J].

@@ -15,7 +15,9 @@ pub mod params;
 pub mod sensors;
 pub mod validation;
 
-pub use actuator::{Actuator, ActuatorState, Contact, PlantInput, Seat, SeatEvent, SeatEvents};
+pub use actuator::{
+    Actuator, ActuatorState, Contact, Excursion, PlantInput, Seat, SeatEvent, SeatEvents,
+};
 pub use driver::{CoilDriver, DriveMode};
 pub use integrate::Method;
 pub use params::{ActuatorParams, DriverParams, MagnetParams, MechanicalParams, ParamError};

@@ -17,31 +17,20 @@ fn main() -> Result<(), camless_testbench::RunError> {
         ..OpenLoopCatch::default()
     });
     let bench = Testbench::new(&scenario, controller)?;
+    let dopri = |tolerance: f64, max_step_s: f64| Method::DormandPrince {
+        tolerance,
+        max_step_s,
+    };
     let methods = [
         ("RK4 0.1 us (reference)", Method::Rk4 { step_s: 0.1e-6 }),
         ("RK4 1 us", Method::Rk4 { step_s: 1e-6 }),
         ("RK4 0.5 us", Method::Rk4 { step_s: 0.5e-6 }),
-        (
-            "Dormand-Prince 1e-8",
-            Method::DormandPrince {
-                tolerance: 1e-8,
-                max_step_s: 10e-6,
-            },
-        ),
-        (
-            "Dormand-Prince 1e-9",
-            Method::DormandPrince {
-                tolerance: 1e-9,
-                max_step_s: 10e-6,
-            },
-        ),
-        (
-            "Dormand-Prince 1e-10",
-            Method::DormandPrince {
-                tolerance: 1e-10,
-                max_step_s: 10e-6,
-            },
-        ),
+        ("Dormand-Prince 1e-8", dopri(1e-8, 10e-6)),
+        ("Dormand-Prince 1e-9", dopri(1e-9, 10e-6)),
+        ("Dormand-Prince 1e-10", dopri(1e-10, 10e-6)),
+        ("DP 1e-7, <= 50 us", dopri(1e-7, 50e-6)),
+        ("DP 1e-8, <= 50 us", dopri(1e-8, 50e-6)),
+        ("DP 1e-9, <= 50 us", dopri(1e-9, 50e-6)),
     ];
     println!(
         "{:<24} {:>8}  {:>11} {:>11} {:>11} {:>11}",

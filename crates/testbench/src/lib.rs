@@ -27,7 +27,7 @@ pub use robustness::{departures, grid, run_grid, Departure, GridOutcome, GridPoi
 pub use runner::{
     run, run_many, run_traced, warmup_cycles, ControllerChoice, Direction, Failures, RunError,
     RunOptions, RunResult, Session, Testbench, TraceSample, TransitionOutcome, TransitionTrace,
-    DEFAULT_METHOD, MONITOR_STEP_S,
+    DEFAULT_METHOD, GAS_PROFILE_STEP_S,
 };
 pub use scenario::{
     GasForce, Scenario, ScenarioError, Sensors, Spread, SpreadDistribution, TransitionSetup,

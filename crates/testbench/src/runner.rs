@@ -21,21 +21,23 @@ use std::sync::Arc;
 /// Actions closer in time than this are one instant [s] (periods are tens of microseconds; the
 /// sums of step lengths drift by far less).
 const SAME_INSTANT_S: f64 = 1e-10;
-/// The plant is advanced in pieces of at most this length [s]: bounce and peak current are
-/// checked, a gas profile re-evaluated and a trace sampled at every piece. A multiple of the
-/// RK4 step and the Dormand-Prince cap, so it does not change the integration.
-pub const MONITOR_STEP_S: f64 = 10e-6;
+/// While a gas force profile acts on a free armature, the plant is advanced in pieces of at
+/// most this length [s] and the profile re-evaluated at every piece (the plant input is held
+/// constant over a piece). Otherwise pieces run from one controller or sensor instant to the
+/// next, and bounce and peak current are read from every integrator step.
+pub const GAS_PROFILE_STEP_S: f64 = 10e-6;
 /// How long to wait after a transition window for the controller to hold on a seat again [s].
 const SETTLE_LIMIT_S: f64 = 50e-3;
 /// The recorded trace starts this long before the command [s].
 const TRACE_BEFORE_S: f64 = 0.5e-3;
 
-/// The integrator of the runner: Dormand-Prince at 1e-9 relative error, steps up to 10 us. Over
-/// 20 runs it is within 1e-5 m/s and 1e-5 ms of RK4 at 0.1 us, as close as RK4 at 1 us, and
-/// 3.5 times faster (docs/scenarios.md).
+/// The integrator of the runner: Dormand-Prince at 1e-9 relative error, steps up to 50 us in
+/// flight (one controller sample; unbounded while seated). Over 20 runs it is within 1e-5 m/s
+/// and 1e-5 ms of RK4 at 0.1 us, closer than RK4 at 1 us, and about 6 times faster
+/// (docs/scenarios.md).
 pub const DEFAULT_METHOD: Method = Method::DormandPrince {
     tolerance: 1e-9,
-    max_step_s: 10e-6,
+    max_step_s: 50e-6,
 };
 
 /// Which controller drives the valve.
@@ -398,6 +400,11 @@ impl<'a> Session<'a> {
         })
     }
 
+    /// The controller's sample period [s]: commands take effect on its samples.
+    pub fn sample_period_s(&self) -> f64 {
+        self.tick_s
+    }
+
     pub fn run_index(&self) -> u64 {
         self.run
     }
@@ -502,7 +509,7 @@ impl<'a> Session<'a> {
         if let Some(t) = trace.as_deref_mut() {
             t.command_s = command_s;
             t.samples.clear();
-            let n = (TRACE_BEFORE_S + window_s) / MONITOR_STEP_S;
+            let n = (TRACE_BEFORE_S + window_s) / GAS_PROFILE_STEP_S; // enough for any pieces
             t.samples.reserve(n as usize + 16);
         }
         let trace_from = command_s - TRACE_BEFORE_S;
@@ -514,6 +521,7 @@ impl<'a> Session<'a> {
         self.ctrl.request_transition(command_s);
         let energy0 = self.plant.state.energy_j;
         self.gas_on = direction == Direction::Opening;
+        self.plant.take_excursion();
         let mut monitor = Monitor {
             from,
             to,
@@ -651,9 +659,16 @@ impl<'a> Session<'a> {
 
     /// The next instant something happens (a sample, a tick, a command reaching the coil), the
     /// monitoring step, or `t_end`.
-    fn next_instant(&self, t_end: f64) -> f64 {
+    /// The next instant something happens: a controller sample, a sensor sample, a command
+    /// taking effect, or `t_end`; with `fine`, at most [`GAS_PROFILE_STEP_S`] on (while a gas force
+    /// profile acts).
+    fn next_instant(&self, t_end: f64, fine: bool) -> f64 {
         let now = self.plant.state.time_s;
-        let mut next = t_end.min(now + MONITOR_STEP_S);
+        let mut next = if fine {
+            t_end.min(now + GAS_PROFILE_STEP_S)
+        } else {
+            t_end
+        };
         next = next.min(self.next_tick as f64 * self.tick_s);
         next = next.min(self.next_position as f64 * self.position_period_s);
         next = next.min(self.next_current as f64 * self.current_period_s);
@@ -677,7 +692,12 @@ impl<'a> Session<'a> {
                 t.samples.push(self.sample());
             }
             let now = self.plant.state.time_s;
-            let next = self.next_instant(t_end);
+            // The integration runs from one controller or sensor instant to the next (the
+            // monitor reads the plant's extremes over every step, a trace samples at the
+            // instants), except that a gas profile is re-evaluated every GAS_PROFILE_STEP_S of
+            // flight. Nothing that only observes changes the integration.
+            let fine = self.gas_on && self.plant.state.contact == Contact::Free;
+            let next = self.next_instant(t_end, fine);
             let input = self.input();
             let events = self.driver.drive(&mut self.plant, next - now, &input);
             let Some(m) = monitor.as_deref_mut() else {
@@ -703,16 +723,17 @@ impl<'a> Session<'a> {
                     _ => {}
                 }
             }
-            let s = &self.plant.state;
+            // Over the interval's steps; the positions count from the last touch in it.
+            let x = self.plant.take_excursion();
             if m.touch.is_some() {
                 let z0 = self.plant.params.mechanical.half_travel_m;
-                let gap = z0 - m.to.direction() * s.position_m;
+                let gap = match m.to {
+                    Seat::Upper => z0 - x.min_position_m,
+                    Seat::Lower => z0 + x.max_position_m,
+                };
                 m.max_rebound_m = m.max_rebound_m.max(gap);
             }
-            m.peak_current_a = m
-                .peak_current_a
-                .max(s.current_upper_a.abs())
-                .max(s.current_lower_a.abs());
+            m.peak_current_a = m.peak_current_a.max(x.peak_current_a);
         }
     }
 }
