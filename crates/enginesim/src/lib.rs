@@ -22,22 +22,15 @@ use camless_engine::{
     Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
     ScheduleError, Scheduler, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
 };
-use camless_physics::{Contact, Seat};
-use camless_testbench::{
-    ControllerChoice, Failures, GasForce, RunError, Scenario, Session, Stat, Testbench,
-    TransitionOutcome, DEFAULT_METHOD,
-};
+use camless_testbench::{ControllerChoice, Failures, RunError, Scenario, Session, Stat, Testbench};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// Points of the blowdown lift profile handed to the plant (0 to full lift).
-const GAS_PROFILE_POINTS: usize = 33;
-/// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
-const BELIEF_PROFILE_POINTS: usize = 8;
-/// Weight of a new measurement in a valve's running timing estimates.
-pub const ESTIMATE_GAIN: f64 = 0.5;
-/// Shortest measuring window of a transition [s] (when commands crowd each other).
-const MIN_WINDOW_S: f64 = 0.1e-3;
+mod valve;
+pub use valve::{
+    plain_world, valve_bench, valve_world, EventTargets, ValveRunner, ESTIMATE_GAIN, MIN_WINDOW_S,
+};
+
 /// Most cycles one simulation runs.
 pub const MAX_CYCLES: u64 = 1_000_000;
 
@@ -321,25 +314,6 @@ struct ValveRun {
     lift: Option<LiftTrace>,
 }
 
-/// Running estimate: `old + gain (new - old)`.
-fn update(old: &mut f64, new: Option<f64>) {
-    if let Some(x) = new {
-        *old += ESTIMATE_GAIN * (x - *old);
-    }
-}
-
-/// Updates a direction's running estimates from one transition: the release delay whenever the
-/// valve was held and left its seat (a departure is measured whether the catch works or not),
-/// the transition time only from a transition without failure.
-fn learn(release_s: &mut f64, transition_s: &mut f64, o: &TransitionOutcome) {
-    if !o.failures.not_held {
-        update(release_s, o.release_delay_ms.map(|x| x * 1e-3));
-    }
-    if !o.failures.any() {
-        update(transition_s, o.transition_ms.map(|x| x * 1e-3));
-    }
-}
-
 /// Simulates the engine (see the crate docs). [`simulate_with_progress`] without a callback.
 pub fn simulate(
     config: &EngineConfig,
@@ -350,8 +324,9 @@ pub fn simulate(
     simulate_with_progress(config, scenario, controller, op, &|_, _| {})
 }
 
-/// [`simulate`], calling `progress(1, total)` after every transition and deactivated valve
-/// (from the worker threads, in no particular order); `total` is the count of those calls.
+/// [`simulate`], calling `progress(k, total)` from the worker threads, in no particular order,
+/// after an event's two transitions (k = 2) and for every valve with no events (k = 1); the
+/// `k` add up to `total`.
 pub fn simulate_with_progress(
     config: &EngineConfig,
     scenario: &Scenario,
@@ -411,75 +386,41 @@ pub fn simulate_traced(
     }
 
     // Each valve's world: the scenario with the seed and the valve's gas force.
-    let mut base = scenario.clone();
-    base.seed = op.seed;
-    base.gas = GasForce::none();
-    let full_lift_m = 2.0 * scenario.model.mechanical.half_travel_m;
+    let base = plain_world(scenario, op.seed);
     let mut worlds = Vec::with_capacity(n);
     let mut gas_at_open = vec![0.0; n];
     for (k, id) in ids.iter().enumerate() {
-        let mut world = base.clone();
         let gases: Vec<Blowdown> = commands[k].iter().filter_map(|c| c.gas).collect();
-        if let (ValveKind::Exhaust, Some(first)) = (id.kind, gases.first()) {
+        let first = gases.first().filter(|_| id.kind == ValveKind::Exhaust);
+        if let Some(first) = first {
             if gases.iter().any(|g| g != first) {
                 return Err(SimError::VaryingGas {
                     valve: id.to_string(),
                 });
             }
-            let profile =
-                first.lift_profile(full_lift_m, defaults.transition_s, GAS_PROFILE_POINTS);
             gas_at_open[k] = first.force_at_evo_n();
-            world.gas = GasForce {
-                force_n: None,
-                profile: Some(profile),
-            };
-            // The scheduler hands the same blowdown to the valve's controller, which plans its
-            // catching flux for it (the controller's belief holds fewer points).
-            world.model_gas = GasForce {
-                force_n: None,
-                profile: Some(first.lift_profile(
-                    full_lift_m,
-                    defaults.transition_s,
-                    BELIEF_PROFILE_POINTS,
-                )),
-            };
         }
-        worlds.push(world);
+        worlds.push(valve_world(&base, id.kind, first));
     }
 
     // One controller design per distinct world (intake valves share the scenario's; exhaust
-    // valves share the blowdown's, which the LQ reference is planned for).
-    let mut designs: Vec<(usize, Testbench)> = Vec::new();
+    // valves share the blowdown's); each valve process of the multi-process service makes the
+    // same design from the same inputs.
+    let mut designs: Vec<(usize, Testbench, bool)> = Vec::new();
     let mut design_of = vec![0; n];
     for k in 0..n {
-        let found = designs
-            .iter()
-            .position(|(w, _)| worlds[*w].model_gas == worlds[k].model_gas);
+        let found = designs.iter().position(|(w, _, _)| worlds[*w] == worlds[k]);
         design_of[k] = match found {
             Some(d) => d,
             None => {
-                let bench = match Testbench::new(&worlds[k], controller) {
-                    Ok(b) => b,
-                    // No catching plan exists for this blowdown (the magnet cannot make up its
-                    // work): the controller flies its ordinary plan and is not told, which the
-                    // report says per valve (`gas_planned`).
-                    Err(RunError::Design(_)) if worlds[k].model_gas != GasForce::none() => {
-                        Testbench::new(&base, controller)?
-                    }
-                    Err(e) => return Err(e.into()),
-                };
-                designs.push((k, bench));
+                let (bench, planned) = valve_bench(&worlds[k], &base, controller)?;
+                designs.push((k, bench, planned));
                 designs.len() - 1
             }
         };
     }
-    let gas_planned: Vec<bool> = (0..n)
-        .map(|k| {
-            let bench = &designs[design_of[k]].1;
-            worlds[k].model_gas != GasForce::none()
-                && bench.scenario.model_gas == worlds[k].model_gas
-        })
-        .collect();
+    let gas_planned: Vec<bool> = (0..n).map(|k| designs[design_of[k]].2).collect();
+
     let window_s = scenario.transition.window_ms * 1e-3;
     let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
     let total_steps: u64 = commands
@@ -504,30 +445,27 @@ pub fn simulate_traced(
     let results: Vec<Result<ValveRun, SimError>> = (0..n)
         .into_par_iter()
         .map(|k| {
-            let mut valve_bench = designs[design_of[k]].1.clone();
-            valve_bench.scenario = &worlds[k];
-            let mut session = valve_bench.session(k as u64, DEFAULT_METHOD, Seat::Upper)?;
             let id = ids[k];
+            let name = id.to_string();
+            let bench = &designs[design_of[k]].1;
+            let mut runner =
+                ValveRunner::new(bench, k, &name, crank.clone(), gas_at_open[k], window_s)?;
             let tdc_deg =
                 CYCLE_DEG * last_cycle as f64 + config.phase_deg(id.cylinder).unwrap_or(0.0);
             let span = trace
                 .last_cycle_lift
                 .then(|| (crank.time_at(tdc_deg), crank.time_at(tdc_deg + CYCLE_DEG)));
             let mut snapshots = Vec::new();
-            let records = fly_valve(
-                &mut session,
-                &crank,
-                &commands[k],
-                &id.to_string(),
-                gas_at_open[k],
-                window_s,
-                progress,
-                total_steps,
-                span.map(|s| (s.0, &mut snapshots)),
-            );
+            let mut records = Vec::with_capacity(2 * commands[k].len());
+            let targets: Vec<EventTargets> = commands[k].iter().map(|c| (*c).into()).collect();
+            for (j, t) in targets.iter().enumerate() {
+                let traced = span.map(|s| (s.0, &mut snapshots));
+                records.extend(runner.fly_traced(t, targets.get(j + 1), traced));
+                progress(2, total_steps);
+            }
             let lift = span.map(|(from_s, to_s)| {
                 snapshots.push(Snapshot {
-                    session: session.clone(),
+                    session: runner.session().clone(),
                     command: None,
                 });
                 let samples = sample_lift(&snapshots, from_s, to_s, trace.lift_step_s)
@@ -548,15 +486,14 @@ pub fn simulate_traced(
                         .collect(),
                 }
             });
-            session.hold_until(end_s);
+            runner.hold_until(end_s);
             if commands[k].is_empty() {
                 progress(1, total_steps);
             }
-            let closed = session.plant_state().contact == Contact::Seated(Seat::Upper);
             Ok(ValveRun {
-                records: records.0,
-                learned: records.1,
-                closed_at_end: closed,
+                records,
+                learned: runner.learned(),
+                closed_at_end: runner.closed(),
                 lift,
             })
         })
@@ -681,136 +618,6 @@ fn sample_lift(snapshots: &[Snapshot<'_>], from_s: f64, to_s: f64, step_s: f64) 
         }
     }
     out
-}
-
-/// The valve side of one valve: every planned event as an opening and a closing, commanded
-/// from the crank and the running estimates, which each measured transition updates.
-#[allow(clippy::too_many_arguments)]
-fn fly_valve<'a>(
-    session: &mut Session<'a>,
-    crank: &Crank,
-    commands: &[&ValveCommand],
-    name: &str,
-    gas_at_open_n: f64,
-    window_s: f64,
-    progress: &(dyn Fn(u64, u64) + Sync),
-    total_steps: u64,
-    mut trace: Option<(f64, &mut Vec<Snapshot<'a>>)>,
-) -> (Vec<EventRecord>, LearnedTiming) {
-    let d = ValveTiming::default();
-    let mut open_r = d.release_delay_s;
-    let mut open_t = d.transition_s;
-    let mut close_r = d.release_delay_s;
-    let mut close_t = d.transition_s;
-    let mut records = Vec::with_capacity(2 * commands.len());
-    // A command takes effect at the first controller sample at or after the time it is given
-    // for; asking half a sample early makes that the sample nearest the ideal instant, so the
-    // sampling adds no bias to the timing error (only +-half a sample of spread).
-    let half_tick = 0.5 * session.sample_period_s();
-    let open_cmd = |cmd: &ValveCommand, r: f64| crank.time_at(cmd.open_deg) - r - half_tick;
-    for (j, cmd) in commands.iter().enumerate() {
-        // Opening: leave the closed seat at the open angle.
-        let t_open = open_cmd(cmd, open_r);
-        let t_close = crank.time_at(cmd.close_deg) - close_r - close_t - half_tick;
-        let w = (t_close - t_open).min(window_s).max(MIN_WINDOW_S);
-        let snap = snapshot(&mut trace, session, t_open, w);
-        let o = session.transition_at(t_open, w);
-        keep(&mut trace, snap, t_open, o.command_s, w);
-        let rec = record(crank, cmd, name, EventKind::Open, &o, gas_at_open_n);
-        learn(&mut open_r, &mut open_t, &o);
-        records.push(rec);
-        progress(1, total_steps);
-
-        // Closing: land on the closed seat at the close angle.
-        let next = commands.get(j + 1).map(|c| open_cmd(c, open_r));
-        let w = next.map_or(window_s, |t| (t - t_close).min(window_s).max(MIN_WINDOW_S));
-        let snap = snapshot(&mut trace, session, t_close, w);
-        let o = session.transition_at(t_close, w);
-        keep(&mut trace, snap, t_close, o.command_s, w);
-        let rec = record(crank, cmd, name, EventKind::Close, &o, 0.0);
-        learn(&mut close_r, &mut close_t, &o);
-        records.push(rec);
-        progress(1, total_steps);
-    }
-    (
-        records,
-        LearnedTiming {
-            open_release_delay_ms: open_r * 1e3,
-            open_transition_ms: open_t * 1e3,
-            close_release_delay_ms: close_r * 1e3,
-            close_transition_ms: close_t * 1e3,
-        },
-    )
-}
-
-/// A copy of the session before a transition whose window may reach into the traced span
-/// (which starts at `trace.0`).
-fn snapshot<'a>(
-    trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
-    session: &Session<'a>,
-    command_s: f64,
-    window_s: f64,
-) -> Option<Session<'a>> {
-    let (from_s, _) = trace.as_ref()?;
-    // The command lands on the next controller sample: allow a millisecond for it.
-    (command_s + window_s + 1e-3 >= *from_s).then(|| session.clone())
-}
-
-fn keep<'a>(
-    trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
-    snap: Option<Session<'a>>,
-    requested_s: f64,
-    command_s: f64,
-    window_s: f64,
-) {
-    if let (Some((_, list)), Some(session)) = (trace.as_mut(), snap) {
-        list.push(Snapshot {
-            session,
-            command: Some((requested_s, command_s, window_s)),
-        });
-    }
-}
-
-fn record(
-    crank: &Crank,
-    cmd: &ValveCommand,
-    name: &str,
-    kind: EventKind,
-    o: &TransitionOutcome,
-    gas_force_n: f64,
-) -> EventRecord {
-    let depart_s = o.release_delay_ms.map(|r| o.command_s + r * 1e-3);
-    let touch_s = match (depart_s, o.transition_ms) {
-        (Some(d), Some(t)) => Some(d + t * 1e-3),
-        _ => None,
-    };
-    let depart_deg = depart_s.map(|t| crank.angle_at(t));
-    let touch_deg = touch_s.map(|t| crank.angle_at(t));
-    let (target_deg, actual_deg) = match kind {
-        EventKind::Open => (cmd.open_deg, depart_deg),
-        EventKind::Close => (cmd.close_deg, touch_deg),
-    };
-    EventRecord {
-        valve_index: cmd.valve_index,
-        valve: name.to_string(),
-        cycle: cmd.cycle,
-        kind,
-        target_deg,
-        command_s: o.command_s,
-        command_deg: crank.angle_at(o.command_s),
-        depart_deg,
-        touch_deg,
-        actual_deg,
-        timing_error_deg: actual_deg.map(|a| a - target_deg),
-        release_delay_ms: o.release_delay_ms,
-        transition_ms: o.transition_ms,
-        contact_velocity_mps: o.contact_velocity_mps,
-        energy_j: o.energy_j,
-        gas_force_n,
-        degraded: cmd.action == camless_engine::EventAction::Degraded,
-        clearance_flag: kind == EventKind::Open && cmd.clearance.interferes,
-        failures: o.failures,
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,304 @@
+//! The valve side of the engine, one valve at a time: the world a valve lives in (its plant, its
+//! gas force, what its controller is told), its controller design, and [`ValveRunner`], which
+//! turns each planned event into an opening and a closing commanded from the crank and the
+//! valve's own running estimates of release delay and transition time.
+//!
+//! The in-process simulation runs one runner per valve over rayon; a valve process of the
+//! multi-process service runs one runner on the commands it receives. Same inputs, same code:
+//! the two give the same transitions.
+
+use camless_engine::{Blowdown, Crank, EventAction, ValveCommand, ValveKind, ValveTiming};
+use camless_physics::{Contact, Seat};
+use camless_testbench::{
+    ControllerChoice, GasForce, RunError, Scenario, Session, Testbench, TransitionOutcome,
+    DEFAULT_METHOD,
+};
+
+use crate::{EventKind, EventRecord, LearnedTiming, Snapshot};
+
+/// Points of the blowdown lift profile handed to the plant (0 to full lift).
+const GAS_PROFILE_POINTS: usize = 33;
+/// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
+const BELIEF_PROFILE_POINTS: usize = 8;
+/// Weight of a new measurement in a valve's running timing estimates.
+pub const ESTIMATE_GAIN: f64 = 0.5;
+/// Shortest measuring window of a transition [s] (when commands crowd each other).
+pub const MIN_WINDOW_S: f64 = 0.1e-3;
+
+/// What a valve needs of one planned event: the scheduler's command reduced to the fields the
+/// valve side uses (what a valve process receives over the bus).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EventTargets {
+    /// Index in `EngineConfig::valve_ids`.
+    pub valve_index: usize,
+    pub cycle: u64,
+    /// Engine crank angle at which the valve is to leave the closed seat [deg].
+    pub open_deg: f64,
+    /// Engine crank angle at which the valve is to land on the closed seat again [deg].
+    pub close_deg: f64,
+    /// The scheduler degraded the event (infeasible as requested).
+    pub degraded: bool,
+    /// The scheduler's piston-valve clearance check flagged the event.
+    pub clearance_flag: bool,
+}
+
+impl From<&ValveCommand> for EventTargets {
+    fn from(c: &ValveCommand) -> Self {
+        Self {
+            valve_index: c.valve_index,
+            cycle: c.cycle,
+            open_deg: c.open_deg,
+            close_deg: c.close_deg,
+            degraded: c.action == EventAction::Degraded,
+            clearance_flag: c.clearance.interferes,
+        }
+    }
+}
+
+/// The scenario every valve starts from: seeded for the simulation, no gas force (intake
+/// valves keep it so).
+pub fn plain_world(scenario: &Scenario, seed: u64) -> Scenario {
+    let mut base = scenario.clone();
+    base.seed = seed;
+    base.gas = GasForce::none();
+    base.model_gas = GasForce::none();
+    base
+}
+
+/// The world of one valve: `plain` (from [`plain_world`]), and for an exhaust valve the
+/// blowdown it opens against, handed both to the plant (as a lift profile) and to the
+/// controller, which plans its catching flux for it (with fewer points).
+pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) -> Scenario {
+    let mut world = plain.clone();
+    if let (ValveKind::Exhaust, Some(blowdown)) = (kind, gas) {
+        let full_lift_m = 2.0 * plain.model.mechanical.half_travel_m;
+        let transition_s = ValveTiming::default().transition_s;
+        let profile = |points| GasForce {
+            force_n: None,
+            profile: Some(blowdown.lift_profile(full_lift_m, transition_s, points)),
+        };
+        world.gas = profile(GAS_PROFILE_POINTS);
+        world.model_gas = profile(BELIEF_PROFILE_POINTS);
+    }
+    world
+}
+
+/// The controller design of a valve in `world`, and whether it is planned for the world's gas
+/// force. Where no catching plan exists for that force (the magnet cannot make up its work),
+/// the controller is designed for `plain` (told nothing) and flies in `world` all the same.
+pub fn valve_bench<'a>(
+    world: &'a Scenario,
+    plain: &'a Scenario,
+    controller: ControllerChoice,
+) -> Result<(Testbench<'a>, bool), RunError> {
+    let told = world.model_gas != GasForce::none();
+    match Testbench::new(world, controller) {
+        Ok(bench) => Ok((bench, told)),
+        Err(RunError::Design(_)) if told => {
+            let mut bench = Testbench::new(plain, controller)?;
+            bench.scenario = world;
+            Ok((bench, false))
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// One valve of the engine: its closed-loop session and its running timing estimates.
+#[derive(Debug, Clone)]
+pub struct ValveRunner<'a> {
+    session: Session<'a>,
+    crank: Crank,
+    index: usize,
+    name: String,
+    gas_at_open_n: f64,
+    window_s: f64,
+    open_release_s: f64,
+    open_transition_s: f64,
+    close_release_s: f64,
+    close_transition_s: f64,
+}
+
+impl<'a> ValveRunner<'a> {
+    /// Valve `index` (its run index: plant spread and sensor noise follow from it and the
+    /// world's seed) held on the closed seat at time 0, with the default timing estimates.
+    /// `gas_at_open_n` is only reported; `window_s` is the longest measuring window of a
+    /// transition.
+    pub fn new(
+        bench: &Testbench<'a>,
+        index: usize,
+        name: &str,
+        crank: Crank,
+        gas_at_open_n: f64,
+        window_s: f64,
+    ) -> Result<Self, RunError> {
+        let d = ValveTiming::default();
+        Ok(Self {
+            session: bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?,
+            crank,
+            index,
+            name: name.to_string(),
+            gas_at_open_n,
+            window_s,
+            open_release_s: d.release_delay_s,
+            open_transition_s: d.transition_s,
+            close_release_s: d.release_delay_s,
+            close_transition_s: d.transition_s,
+        })
+    }
+
+    /// The valve's session (plant, controller, clock).
+    pub fn session(&self) -> &Session<'a> {
+        &self.session
+    }
+
+    /// Index of the valve in the engine.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// Holds the valve where it is until `t_s` (nothing if that is past).
+    pub fn hold_until(&mut self, t_s: f64) {
+        self.session.hold_until(t_s);
+    }
+
+    /// The armature rests on the closed (upper) seat.
+    pub fn closed(&self) -> bool {
+        self.session.plant_state().contact == Contact::Seated(Seat::Upper)
+    }
+
+    /// The running estimates now [ms].
+    pub fn learned(&self) -> LearnedTiming {
+        LearnedTiming {
+            open_release_delay_ms: self.open_release_s * 1e3,
+            open_transition_ms: self.open_transition_s * 1e3,
+            close_release_delay_ms: self.close_release_s * 1e3,
+            close_transition_ms: self.close_transition_s * 1e3,
+        }
+    }
+
+    /// Flies one event: the opening (the valve leaves the closed seat at the open angle) and
+    /// the closing (it lands on it again at the close angle), each commanded from the crank and
+    /// the estimates, which each measured transition updates. `next` is the valve's following
+    /// event, if there is one: its opening bounds the closing's measuring window.
+    pub fn fly(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> [EventRecord; 2] {
+        self.fly_traced(event, next, None)
+    }
+
+    /// [`ValveRunner::fly`], keeping a copy of the session before each transition whose window
+    /// may reach the traced span (which starts at `trace.0`).
+    pub(crate) fn fly_traced(
+        &mut self,
+        event: &EventTargets,
+        next: Option<&EventTargets>,
+        mut trace: Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    ) -> [EventRecord; 2] {
+        // A command takes effect at the first controller sample at or after the time it is
+        // given for; asking half a sample early makes that the sample nearest the ideal
+        // instant, so the sampling adds no bias to the timing error (only +-half a sample).
+        let half_tick = 0.5 * self.session.sample_period_s();
+        let open_at = |me: &Self, e: &EventTargets| {
+            me.crank.time_at(e.open_deg) - me.open_release_s - half_tick
+        };
+
+        let t_open = open_at(self, event);
+        let t_close = self.crank.time_at(event.close_deg)
+            - self.close_release_s
+            - self.close_transition_s
+            - half_tick;
+        let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
+        let o = self.transition(t_open, w, &mut trace);
+        let opening = self.record(event, EventKind::Open, &o, self.gas_at_open_n);
+        learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
+
+        let next_open = next.map(|e| open_at(self, e));
+        let w = next_open.map_or(self.window_s, |t| {
+            (t - t_close).min(self.window_s).max(MIN_WINDOW_S)
+        });
+        let o = self.transition(t_close, w, &mut trace);
+        let closing = self.record(event, EventKind::Close, &o, 0.0);
+        learn(&mut self.close_release_s, &mut self.close_transition_s, &o);
+        [opening, closing]
+    }
+
+    fn transition(
+        &mut self,
+        requested_s: f64,
+        window_s: f64,
+        trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    ) -> TransitionOutcome {
+        // The command lands on the next controller sample: allow a millisecond for it.
+        let snap = trace
+            .as_ref()
+            .filter(|(from_s, _)| requested_s + window_s + 1e-3 >= *from_s)
+            .map(|_| self.session.clone());
+        let o = self.session.transition_at(requested_s, window_s);
+        if let (Some((_, list)), Some(session)) = (trace.as_mut(), snap) {
+            list.push(Snapshot {
+                session,
+                command: Some((requested_s, o.command_s, window_s)),
+            });
+        }
+        o
+    }
+
+    fn record(
+        &self,
+        e: &EventTargets,
+        kind: EventKind,
+        o: &TransitionOutcome,
+        gas_force_n: f64,
+    ) -> EventRecord {
+        let crank = &self.crank;
+        let depart_s = o.release_delay_ms.map(|r| o.command_s + r * 1e-3);
+        let touch_s = match (depart_s, o.transition_ms) {
+            (Some(d), Some(t)) => Some(d + t * 1e-3),
+            _ => None,
+        };
+        let depart_deg = depart_s.map(|t| crank.angle_at(t));
+        let touch_deg = touch_s.map(|t| crank.angle_at(t));
+        let (target_deg, actual_deg) = match kind {
+            EventKind::Open => (e.open_deg, depart_deg),
+            EventKind::Close => (e.close_deg, touch_deg),
+        };
+        EventRecord {
+            valve_index: e.valve_index,
+            valve: self.name.clone(),
+            cycle: e.cycle,
+            kind,
+            target_deg,
+            command_s: o.command_s,
+            command_deg: crank.angle_at(o.command_s),
+            depart_deg,
+            touch_deg,
+            actual_deg,
+            timing_error_deg: actual_deg.map(|a| a - target_deg),
+            release_delay_ms: o.release_delay_ms,
+            transition_ms: o.transition_ms,
+            contact_velocity_mps: o.contact_velocity_mps,
+            energy_j: o.energy_j,
+            gas_force_n,
+            degraded: e.degraded,
+            clearance_flag: kind == EventKind::Open && e.clearance_flag,
+            failures: o.failures,
+        }
+    }
+}
+
+/// Running estimate: `old + gain (new - old)`.
+fn update(old: &mut f64, new: Option<f64>) {
+    if let Some(x) = new {
+        *old += ESTIMATE_GAIN * (x - *old);
+    }
+}
+
+/// Updates a direction's running estimates from one transition: the release delay whenever the
+/// valve was held and left its seat (a departure is measured whether the catch works or not),
+/// the transition time only from a transition without failure.
+fn learn(release_s: &mut f64, transition_s: &mut f64, o: &TransitionOutcome) {
+    if !o.failures.not_held {
+        update(release_s, o.release_delay_ms.map(|x| x * 1e-3));
+    }
+    if !o.failures.any() {
+        update(transition_s, o.transition_ms.map(|x| x * 1e-3));
+    }
+}
