@@ -10,6 +10,7 @@ mod figures;
 mod identify;
 mod params;
 mod report;
+mod service;
 mod sim;
 mod valve;
 
@@ -46,6 +47,14 @@ enum Command {
     /// Simulate a whole engine in process: the scheduler plans every cycle, every valve flies
     /// its events in closed loop (rayon over valves).
     Sim(sim::SimArgs),
+    /// The multi-process service: the scheduler, one controller process per valve over
+    /// iceoryx2, supervised. With no flags: the built-in I4 at 1500 rpm in real time, a live
+    /// status table until Ctrl-C.
+    Up(service::UpArgs),
+    /// The crank-angle scheduler process (started by `up`).
+    Scheduler(service::SchedulerArgs),
+    /// One valve's controller process (started by `up`).
+    ValveController(service::ValveControllerArgs),
 }
 
 /// A flag value clap accepted but the command cannot use (out of its range): exit code 2, like
@@ -85,6 +94,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report(args) => report::run(&source, &args),
         Command::Identify(args) => identify::run(&args),
         Command::Sim(args) => sim::run(&source, &args),
+        Command::Up(args) => service::up(&source, &args),
+        Command::Scheduler(args) => service::scheduler(&source, &args),
+        Command::ValveController(args) => service::valve_controller(&source, &args),
     }
 }
 

@@ -2,27 +2,33 @@
 //! `camless-enginesim`: the scheduler plans every cycle, every valve flies its events in closed
 //! loop in the scenario, rayon over valves. A table per valve and a whole-engine line, or the
 //! report as JSON; every transition as CSV with `--events`; with `--plot` a valve-lift diagram
-//! of the last cycle per cylinder and a contact velocity histogram. docs/sim.md describes it.
+//! of the last cycle per cylinder and a contact velocity histogram. With `--rpm-sweep` the same
+//! simulation at every speed of a sweep: a row per speed, where events first become infeasible
+//! and how the scheduler degraded them, the figures against rpm. docs/sim.md describes it.
 
 use crate::closed_loop::ControllerArg;
 use crate::params::ParamSource;
 use crate::usage;
 use crate::valve::{check_plot_path, print_json};
 use anyhow::Context;
-use camless_engine::ValveKind;
-use camless_engine::{EngineConfig, DEFAULT_I4_TOML};
+use camless_engine::{Degrade, EngineConfig, Infeasible, ValveTiming, DEFAULT_I4_TOML};
+use camless_engine::{SpeedRange, ValveKind};
 use camless_enginesim::{
-    simulate_traced, EventRecord, Figures, LiftTrace, SimOptions, SimReport, TraceOptions,
+    simulate_traced, simulate_with_progress, EventRecord, Figures, LiftTrace, SimOptions,
+    SimReport, TraceOptions,
 };
 use camless_plot::{palette, Panel, Rgb, Series, TimeTraces, XyFigure};
 use camless_testbench::{ControllerChoice, OpenLoopCatch, Scenario};
-use clap::Args;
+use clap::{ArgGroup, Args};
+use serde::Serialize;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The most cycles one command simulates.
 const MAX_CYCLES: u64 = 100_000;
+/// The most speeds of one `--rpm-sweep`.
+const MAX_SWEEP_POINTS: usize = 200;
 
 /// The columns of `--events`, in order (docs/sim.md).
 pub const EVENT_COLUMNS: [&str; 19] = [
@@ -48,14 +54,20 @@ pub const EVENT_COLUMNS: [&str; 19] = [
 ];
 
 #[derive(Args, Debug)]
+#[command(group(ArgGroup::new("speed").required(true).args(["rpm", "rpm_sweep"])))]
 pub struct SimArgs {
     /// Engine file (TOML, docs/engine.md). Default: the I4 built into the program
     /// (deploy/config/i4.toml).
     #[arg(long, value_name = "FILE")]
     engine: Option<PathBuf>,
-    /// Constant engine speed [rpm], within the engine's speed range.
+    /// Constant engine speed [rpm], within the engine's speed range. One of --rpm and
+    /// --rpm-sweep is required.
     #[arg(long, value_name = "R")]
-    rpm: f64,
+    rpm: Option<f64>,
+    /// Run the same simulation at every speed FROM, FROM+STEP, ... up to TO [rpm] (at most 200
+    /// speeds, within the engine's speed range): a row per speed instead of the valve table.
+    #[arg(long, value_name = "FROM:TO:STEP", allow_hyphen_values = true)]
+    rpm_sweep: Option<String>,
     /// Engine load, 0..=1.
     #[arg(long, value_name = "L")]
     load: f64,
@@ -72,14 +84,17 @@ pub struct SimArgs {
     /// The valve controller.
     #[arg(long, value_enum, default_value_t = ControllerArg::Lq)]
     controller: ControllerArg,
-    /// Print the report as JSON instead of the table.
+    /// Print the report as JSON instead of the table (with --rpm-sweep: {"sweep": [report per
+    /// speed], "first_infeasible_rpm", "degradation_rule"}).
     #[arg(long)]
     json: bool,
-    /// Write every transition as CSV to this file (columns in docs/sim.md).
+    /// Write every transition as CSV to this file (columns in docs/sim.md; with --rpm-sweep an
+    /// `rpm` column first).
     #[arg(long, value_name = "FILE")]
     events: Option<PathBuf>,
     /// Write the valve-lift diagram of the last cycle (one panel per cylinder) to FILE.svg and
-    /// the contact velocity histogram to FILE-contact.svg.
+    /// the contact velocity histogram to FILE-contact.svg; with --rpm-sweep the sweep's figures
+    /// against rpm to FILE.svg.
     #[arg(long, value_name = "FILE.svg")]
     plot: Option<PathBuf>,
 }
@@ -100,7 +115,7 @@ fn sibling(path: &Path, suffix: &str) -> PathBuf {
     path.with_file_name(format!("{stem}-{suffix}.{ext}"))
 }
 
-fn load_engine(path: Option<&Path>) -> anyhow::Result<(EngineConfig, String)> {
+pub(crate) fn load_engine(path: Option<&Path>) -> anyhow::Result<(EngineConfig, String)> {
     match path {
         None => Ok((
             EngineConfig::from_toml_str(DEFAULT_I4_TOML).context("the built-in I4")?,
@@ -116,7 +131,10 @@ fn load_engine(path: Option<&Path>) -> anyhow::Result<(EngineConfig, String)> {
     }
 }
 
-fn load_scenario(source: &ParamSource, path: Option<&Path>) -> anyhow::Result<(Scenario, String)> {
+pub(crate) fn load_scenario(
+    source: &ParamSource,
+    path: Option<&Path>,
+) -> anyhow::Result<(Scenario, String)> {
     match path {
         None => Ok((
             Scenario::from_toml_str_over("", &source.params)
@@ -133,6 +151,105 @@ fn load_scenario(source: &ParamSource, path: Option<&Path>) -> anyhow::Result<(S
     }
 }
 
+/// The speeds of a `--rpm-sweep FROM:TO:STEP`, as given and expanded.
+#[derive(Debug, Clone, PartialEq)]
+struct RpmSweep {
+    /// The flag's value as given, for messages.
+    text: String,
+    from: f64,
+    to: f64,
+    step: f64,
+    /// `FROM + k STEP` for k = 0, 1, ... while not beyond TO, ascending.
+    points: Vec<f64>,
+}
+
+/// Parses `FROM:TO:STEP` (rpm): three finite numbers, FROM <= TO, STEP > 0, at most
+/// [`MAX_SWEEP_POINTS`] speeds. The engine's speed range is checked later ([`check_sweep_range`]).
+fn parse_sweep(text: &str) -> anyhow::Result<RpmSweep> {
+    let parts: Vec<&str> = text.split(':').map(str::trim).collect();
+    if parts.len() != 3 || parts.iter().any(|p| p.is_empty()) {
+        usage!("--rpm-sweep must be FROM:TO:STEP, three speeds [rpm] separated by ':', got {text}");
+    }
+    let mut numbers = [0.0; 3];
+    for ((slot, part), name) in numbers.iter_mut().zip(&parts).zip(["FROM", "TO", "STEP"]) {
+        match part.parse::<f64>() {
+            Ok(x) if x.is_finite() => *slot = x,
+            _ => usage!(
+                "--rpm-sweep must be FROM:TO:STEP with numbers [rpm], got {text} ({name} {part:?} is not a finite number)"
+            ),
+        }
+    }
+    let [from, to, step] = numbers;
+    if step <= 0.0 {
+        usage!("--rpm-sweep must be FROM:TO:STEP with 0 < STEP, got {text}");
+    }
+    if from > to {
+        usage!("--rpm-sweep must be FROM:TO:STEP with FROM <= TO, got {text}");
+    }
+    // A hair of tolerance so that TO is a point when TO - FROM is a multiple of STEP.
+    let count = ((to - from) / step + 1e-9).floor() + 1.0;
+    if count > MAX_SWEEP_POINTS as f64 {
+        usage!(
+            "--rpm-sweep must be FROM:TO:STEP with at most {MAX_SWEEP_POINTS} speeds, got {text} ({count} speeds)"
+        );
+    }
+    let points = (0..count as usize)
+        .map(|k| (from + k as f64 * step).min(to))
+        .collect();
+    Ok(RpmSweep {
+        text: text.to_string(),
+        from,
+        to,
+        step,
+        points,
+    })
+}
+
+/// Every speed of the sweep within the engine's speed range.
+fn check_sweep_range(sweep: &RpmSweep, range: SpeedRange) -> anyhow::Result<()> {
+    let outside = if sweep.from < range.min_rpm {
+        Some(format!(
+            "FROM {} is below {} rpm",
+            sweep.from, range.min_rpm
+        ))
+    } else if sweep.to > range.max_rpm {
+        Some(format!("TO {} is above {} rpm", sweep.to, range.max_rpm))
+    } else {
+        None
+    };
+    if let Some(why) = outside {
+        usage!(
+            "--rpm-sweep must be within the engine's speed range {}..={} rpm, got {} ({why})",
+            range.min_rpm,
+            range.max_rpm,
+            sweep.text
+        );
+    }
+    Ok(())
+}
+
+/// A progress line is due when `k` (after a step of `step`) reaches the end or a new percent of
+/// `total`.
+fn progress_due(k: u64, step: u64, total: u64) -> bool {
+    let total = total.max(1);
+    k >= total || (k * 100) / total != (k.saturating_sub(step) * 100) / total
+}
+
+/// What the command runs: one speed or a sweep.
+enum Speeds {
+    One(f64),
+    Sweep(RpmSweep),
+}
+
+/// Everything a simulation needs besides its speed, loaded and checked.
+struct Setup {
+    config: EngineConfig,
+    engine_from: String,
+    scenario: Scenario,
+    scenario_from: String,
+    controller: ControllerChoice,
+}
+
 pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
     // Flags that need no file first, so a bad flag is a usage error whatever the files.
     if !(args.load.is_finite() && (0.0..=1.0).contains(&args.load)) {
@@ -141,9 +258,17 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
     if !(1..=MAX_CYCLES).contains(&args.cycles) {
         usage!("--cycles must be in 1..={MAX_CYCLES}, got {}", args.cycles);
     }
-    if !(args.rpm.is_finite() && args.rpm > 0.0) {
-        usage!("--rpm must be a positive engine speed, got {}", args.rpm);
-    }
+    let speeds = match (args.rpm, args.rpm_sweep.as_deref()) {
+        (Some(rpm), None) => {
+            if !(rpm.is_finite() && rpm > 0.0) {
+                usage!("--rpm must be a positive engine speed, got {rpm}");
+            }
+            Speeds::One(rpm)
+        }
+        (None, Some(text)) => Speeds::Sweep(parse_sweep(text)?),
+        // clap's group makes exactly one of them required; this is its message.
+        _ => usage!("give exactly one of --rpm and --rpm-sweep"),
+    };
     check_plot_path(args.plot.as_deref())?;
     for (what, path) in [("events file", &args.events), ("figure", &args.plot)] {
         if let Some(dir) = path.as_deref().and_then(Path::parent) {
@@ -157,23 +282,49 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
     }
     let (config, engine_from) = load_engine(args.engine.as_deref())?;
     let range = config.speed;
-    if !(range.min_rpm..=range.max_rpm).contains(&args.rpm) {
-        usage!(
-            "--rpm must be within the engine's speed range {}..={} rpm, got {}",
-            range.min_rpm,
-            range.max_rpm,
-            args.rpm
-        );
+    match &speeds {
+        Speeds::One(rpm) => {
+            if !(range.min_rpm..=range.max_rpm).contains(rpm) {
+                usage!(
+                    "--rpm must be within the engine's speed range {}..={} rpm, got {}",
+                    range.min_rpm,
+                    range.max_rpm,
+                    rpm
+                );
+            }
+        }
+        Speeds::Sweep(sweep) => check_sweep_range(sweep, range)?,
     }
     let (scenario, scenario_from) = load_scenario(source, args.scenario.as_deref())?;
-    let seed = args.seed.unwrap_or(scenario.seed);
     let controller = match args.controller {
         ControllerArg::OpenLoop => ControllerChoice::OpenLoop(OpenLoopCatch::default()),
         ControllerArg::Lq => ControllerChoice::Lq,
         ControllerArg::LqLearn => ControllerChoice::LqLearn,
     };
+    let setup = Setup {
+        config,
+        engine_from,
+        scenario,
+        scenario_from,
+        controller,
+    };
+    match speeds {
+        Speeds::One(rpm) => run_one(source, args, &setup, rpm),
+        Speeds::Sweep(sweep) => run_sweep(source, args, &setup, &sweep),
+    }
+}
+
+fn run_one(source: &ParamSource, args: &SimArgs, setup: &Setup, rpm: f64) -> anyhow::Result<()> {
+    let Setup {
+        config,
+        engine_from,
+        scenario,
+        scenario_from,
+        controller,
+    } = setup;
+    let seed = args.seed.unwrap_or(scenario.seed);
     let op = SimOptions {
-        rpm: args.rpm,
+        rpm,
         load: args.load,
         cycles: args.cycles,
         seed,
@@ -186,7 +337,7 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
             return;
         }
         let k = done.fetch_add(step, Ordering::Relaxed) + step;
-        if k == total || k % (total / 100).max(1) == 0 {
+        if progress_due(k, step, total) {
             eprint!("\rsim: {k}/{total} transitions");
         }
     };
@@ -194,14 +345,14 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
         last_cycle_lift: args.plot.is_some(),
         ..TraceOptions::default()
     };
-    let report = simulate_traced(&config, &scenario, controller, op, trace, &progress)
+    let report = simulate_traced(config, scenario, *controller, op, trace, &progress)
         .context("engine simulation")?;
     if terminal {
         eprint!("\r\x1b[K");
     }
 
     if let Some(path) = &args.events {
-        write_events(path, &report.events)
+        write_events(path, &[(None, &report.events)])
             .with_context(|| format!("cannot write events file {}", path.display()))?;
     }
     let figures = match &args.plot {
@@ -465,32 +616,444 @@ fn cell(v: Option<f64>) -> String {
     v.map_or_else(String::new, |x| x.to_string())
 }
 
-fn write_events(path: &Path, events: &[EventRecord]) -> anyhow::Result<()> {
+/// Writes the transitions of one run (`rpm` `None`: the columns of [`EVENT_COLUMNS`]) or of a
+/// sweep (every run with its speed: an `rpm` column first).
+pub(crate) fn write_events(
+    path: &Path,
+    runs: &[(Option<f64>, &[EventRecord])],
+) -> anyhow::Result<()> {
+    let sweep = runs.iter().any(|(rpm, _)| rpm.is_some());
     let mut w = csv::Writer::from_path(path)?;
-    w.write_record(EVENT_COLUMNS)?;
-    for e in events {
-        w.write_record([
-            e.valve_index.to_string(),
-            e.valve.clone(),
-            e.cycle.to_string(),
-            e.kind.name().to_string(),
-            e.target_deg.to_string(),
-            e.command_s.to_string(),
-            e.command_deg.to_string(),
-            cell(e.depart_deg),
-            cell(e.touch_deg),
-            cell(e.actual_deg),
-            cell(e.timing_error_deg),
-            cell(e.release_delay_ms),
-            cell(e.transition_ms),
-            cell(e.contact_velocity_mps),
-            e.energy_j.to_string(),
-            e.gas_force_n.to_string(),
-            e.degraded.to_string(),
-            e.clearance_flag.to_string(),
-            e.failures.describe(),
-        ])?;
+    if sweep {
+        w.write_record(std::iter::once("rpm").chain(EVENT_COLUMNS))?;
+    } else {
+        w.write_record(EVENT_COLUMNS)?;
+    }
+    for (rpm, events) in runs {
+        for e in *events {
+            let cells = [
+                e.valve_index.to_string(),
+                e.valve.clone(),
+                e.cycle.to_string(),
+                e.kind.name().to_string(),
+                e.target_deg.to_string(),
+                e.command_s.to_string(),
+                e.command_deg.to_string(),
+                cell(e.depart_deg),
+                cell(e.touch_deg),
+                cell(e.actual_deg),
+                cell(e.timing_error_deg),
+                cell(e.release_delay_ms),
+                cell(e.transition_ms),
+                cell(e.contact_velocity_mps),
+                e.energy_j.to_string(),
+                e.gas_force_n.to_string(),
+                e.degraded.to_string(),
+                e.clearance_flag.to_string(),
+                e.failures.describe(),
+            ];
+            if sweep {
+                w.write_record(std::iter::once(cell(*rpm)).chain(cells))?;
+            } else {
+                w.write_record(cells)?;
+            }
+        }
     }
     w.flush()?;
     Ok(())
+}
+
+/// The JSON of a sweep: every speed's report as `camless sim --json` prints it, ascending.
+#[derive(Debug, Serialize)]
+struct SweepJson<'a> {
+    sweep: &'a [SimReport],
+    /// The lowest speed of the sweep with an infeasible event (none: `null`).
+    first_infeasible_rpm: Option<f64>,
+    /// The engine's `strategy.infeasible`: how an infeasible event was flown, per valve kind.
+    degradation_rule: Infeasible,
+}
+
+/// One valve kind's scheduler counts over a report: (infeasible, degraded, skipped).
+fn kind_counts(report: &SimReport, kind: ValveKind) -> (u64, u64, u64) {
+    report
+        .valves
+        .iter()
+        .filter(|v| v.kind == kind)
+        .fold((0, 0, 0), |(i, d, s), v| {
+            (
+                i + v.figures.infeasible,
+                d + v.figures.degraded,
+                s + v.figures.skipped,
+            )
+        })
+}
+
+/// The lowest speed whose report has an infeasible event (of `kind`, or of any kind).
+fn first_infeasible(reports: &[SimReport], kind: Option<ValveKind>) -> Option<f64> {
+    reports
+        .iter()
+        .find(|r| match kind {
+            None => r.total.infeasible > 0,
+            Some(k) => kind_counts(r, k).0 > 0,
+        })
+        .map(|r| r.rpm)
+}
+
+fn degrade_name(rule: Degrade) -> &'static str {
+    match rule {
+        Degrade::HoldTdcEdge => "hold_tdc_edge",
+        Degrade::Centred => "centred",
+        Degrade::Skip => "skip",
+    }
+}
+
+/// What a rule does to an infeasible event of `kind` (docs/engine.md, "Degradation rule").
+fn degrade_meaning(rule: Degrade, kind: ValveKind) -> &'static str {
+    match (rule, kind) {
+        (Degrade::HoldTdcEdge, ValveKind::Intake) => {
+            "shortest feasible event, IVO kept, IVC moved later"
+        }
+        (Degrade::HoldTdcEdge, ValveKind::Exhaust) => {
+            "shortest feasible event, EVC kept, EVO moved earlier"
+        }
+        (Degrade::Centred, _) => "shortest feasible event around the middle of the requested one",
+        (Degrade::Skip, _) => "nothing flown, the cylinder closed for the cycle",
+    }
+}
+
+fn run_sweep(
+    source: &ParamSource,
+    args: &SimArgs,
+    setup: &Setup,
+    sweep: &RpmSweep,
+) -> anyhow::Result<()> {
+    let Setup {
+        config,
+        engine_from,
+        scenario,
+        scenario_from,
+        controller,
+    } = setup;
+    let seed = args.seed.unwrap_or(scenario.seed);
+    let terminal = std::io::stderr().is_terminal();
+    let n = sweep.points.len();
+    let mut reports = Vec::with_capacity(n);
+    for (i, &rpm) in sweep.points.iter().enumerate() {
+        let op = SimOptions {
+            rpm,
+            load: args.load,
+            cycles: args.cycles,
+            seed,
+        };
+        let done = AtomicU64::new(0);
+        let progress = |step: u64, total: u64| {
+            if !terminal {
+                return;
+            }
+            let k = done.fetch_add(step, Ordering::Relaxed) + step;
+            if progress_due(k, step, total) {
+                eprint!(
+                    "\rsim: {rpm} rpm (speed {} of {n}): {k}/{total} transitions\x1b[K",
+                    i + 1
+                );
+            }
+        };
+        let report = simulate_with_progress(config, scenario, *controller, op, &progress)
+            .with_context(|| format!("engine simulation at {rpm} rpm"))?;
+        reports.push(report);
+    }
+    if terminal {
+        eprint!("\r\x1b[K");
+    }
+    let first = first_infeasible(&reports, None);
+    let rule = config.strategy.infeasible;
+
+    if let Some(path) = &args.events {
+        let runs: Vec<(Option<f64>, &[EventRecord])> = reports
+            .iter()
+            .map(|r| (Some(r.rpm), r.events.as_slice()))
+            .collect();
+        write_events(path, &runs)
+            .with_context(|| format!("cannot write events file {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        sweep_figure(&reports, first)
+            .write_svg(path)
+            .with_context(|| format!("writing figure {}", path.display()))?;
+    }
+    if args.json {
+        return print_json(&SweepJson {
+            sweep: &reports,
+            first_infeasible_rpm: first,
+            degradation_rule: rule,
+        });
+    }
+
+    let mut out = std::io::stdout().lock();
+    let Some(r0) = reports.first() else {
+        anyhow::bail!("--rpm-sweep {} has no speeds", sweep.text);
+    };
+    let mut header = format!(
+        "engine {} ({engine_from}), rpm sweep {} ({n} speeds from {} to {} rpm), load {}, {} cycles per speed, controller {}, seed {}; scenario {} ({scenario_from})",
+        r0.engine,
+        sweep.text,
+        sweep.points.first().copied().unwrap_or(sweep.from),
+        sweep.points.last().copied().unwrap_or(sweep.to),
+        r0.load,
+        r0.cycles,
+        r0.controller,
+        r0.seed,
+        r0.scenario
+    );
+    if source.path.is_some() {
+        header.push_str(&format!(", actuator {}", source.describe()));
+    }
+    writeln!(out, "{header}")?;
+    if !r0.deactivated_cylinders.is_empty() {
+        writeln!(
+            out,
+            "deactivated cylinders: {:?} (their valves stay closed)",
+            r0.deactivated_cylinders
+        )?;
+    }
+    print_sweep_table(&mut out, &reports)?;
+
+    // Where events first become infeasible, per kind, with the speed below it in the sweep.
+    match first {
+        None => writeln!(
+            out,
+            "no infeasible events in the sweep ({} to {} rpm)",
+            r0.rpm,
+            reports.last().map_or(r0.rpm, |r| r.rpm)
+        )?,
+        Some(rpm) => {
+            let mut line = format!("events first become infeasible at {rpm} rpm");
+            let below = reports.iter().rev().find(|r| r.rpm < rpm).map(|r| r.rpm);
+            if let Some(b) = below {
+                line.push_str(&format!(" (none at {b} rpm)"));
+            } else {
+                line.push_str(" (the lowest speed of the sweep)");
+            }
+            let kinds: Vec<String> = [ValveKind::Intake, ValveKind::Exhaust]
+                .into_iter()
+                .map(|k| match first_infeasible(&reports, Some(k)) {
+                    Some(r) => format!("{} from {r} rpm", kind_name(k)),
+                    None => format!("{} never", kind_name(k)),
+                })
+                .collect();
+            line.push_str(&format!(": {}", kinds.join(", ")));
+            writeln!(out, "{line}")?;
+        }
+    }
+    // The rule as the scheduler applied it (the timing it plans with is the default one,
+    // as in `camless_enginesim::simulate`).
+    let timing = ValveTiming::default();
+    let dwell_s = config.strategy.min_dwell_ms * 1e-3;
+    writeln!(
+        out,
+        "scheduler: an event shorter than 2 T + r + dwell = {:.2} ms at the speed is infeasible (T {:.2} ms, r {:.2} ms, dwell {:.2} ms); the engine's degradation rule:",
+        timing.min_event_s(dwell_s) * 1e3,
+        timing.transition_s * 1e3,
+        timing.release_delay_s * 1e3,
+        dwell_s * 1e3
+    )?;
+    for kind in [ValveKind::Intake, ValveKind::Exhaust] {
+        let (i, d, s) = reports.iter().fold((0, 0, 0), |acc, r| {
+            let c = kind_counts(r, kind);
+            (acc.0 + c.0, acc.1 + c.1, acc.2 + c.2)
+        });
+        writeln!(
+            out,
+            "  {:<7} {} ({}): {i} infeasible events over the sweep, {d} degraded, {s} skipped",
+            kind_name(kind),
+            degrade_name(rule.rule(kind)),
+            degrade_meaning(rule.rule(kind), kind)
+        )?;
+    }
+    if let Some(path) = &args.events {
+        let count: usize = reports.iter().map(|r| r.events.len()).sum();
+        writeln!(
+            out,
+            "{count} transitions at {n} speeds written to {}",
+            path.display()
+        )?;
+    }
+    if let Some(path) = &args.plot {
+        writeln!(
+            out,
+            "figure written to {} (sweep against rpm)",
+            path.display()
+        )?;
+    }
+    Ok(())
+}
+
+/// `num / den` in percent, NaN (a gap in the line) when `den` is 0.
+fn percent(num: u64, den: u64) -> f64 {
+    if den == 0 {
+        f64::NAN
+    } else {
+        100.0 * num as f64 / den as f64
+    }
+}
+
+fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Result<()> {
+    let line = |cols: [&str; 13]| {
+        format!(
+            "{:>7} {:>6} {:>10} {:>9} {:>8} {:>7} {:>9} {:>13} {:>6} {:>8} {:>8} {:>9} {:>8}",
+            cols[0],
+            cols[1],
+            cols[2],
+            cols[3],
+            cols[4],
+            cols[5],
+            cols[6],
+            cols[7],
+            cols[8],
+            cols[9],
+            cols[10],
+            cols[11],
+            cols[12]
+        )
+    };
+    writeln!(
+        out,
+        "{}",
+        line([
+            "rpm",
+            "events",
+            "infeasible",
+            "(in/ex)",
+            "degraded",
+            "skipped",
+            "clearance",
+            "landed/trans",
+            "fail",
+            "v mean",
+            "v max",
+            "|err| p99",
+            "E/event",
+        ])
+    )?;
+    writeln!(
+        out,
+        "{}",
+        line(["", "", "", "", "", "", "", "", "", "[m/s]", "[m/s]", "[deg]", "[J]"])
+    )?;
+    for r in reports {
+        let t = &r.total;
+        let (inf_in, _, _) = kind_counts(r, ValveKind::Intake);
+        let (inf_ex, _, _) = kind_counts(r, ValveKind::Exhaust);
+        writeln!(
+            out,
+            "{}",
+            line([
+                &r.rpm.to_string(),
+                &t.events.to_string(),
+                &t.infeasible.to_string(),
+                &format!("{inf_in}/{inf_ex}"),
+                &t.degraded.to_string(),
+                &t.skipped.to_string(),
+                &t.clearance_flags.to_string(),
+                &format!("{}/{}", t.landed, t.transitions),
+                &t.failures.to_string(),
+                &opt(t.contact_velocity_mean_mps, 4),
+                &opt(t.contact_velocity_max_mps, 4),
+                &opt(t.timing_error_p99_deg, 3),
+                &opt(t.energy_per_event_j, 3),
+            ])
+        )?;
+    }
+    Ok(())
+}
+
+/// A line through a sweep's values with a cross at each (the cross shows a lone point too).
+fn sweep_series(panel: Panel, name: &str, colour: Rgb, points: Vec<(f64, f64)>) -> Panel {
+    panel
+        .series(Series::line(name, points.clone()).colour(colour))
+        .series(Series::markers("", points).colour(colour))
+}
+
+/// A fitted panel, or 0..1 when it has no value at all (a fitted axis needs data).
+fn fitted(panel: Panel) -> Panel {
+    let any = panel
+        .series
+        .iter()
+        .any(|s| s.points.iter().any(|p| p.1.is_finite()));
+    if any {
+        panel
+    } else {
+        panel.y_range(0.0, 1.0)
+    }
+}
+
+/// The sweep against rpm: infeasible events and failed transitions in percent, contact
+/// velocity mean and max, timing error p99, energy per event; a marker where events first
+/// become infeasible.
+fn sweep_figure(reports: &[SimReport], first: Option<f64>) -> TimeTraces {
+    let series = |f: &dyn Fn(&SimReport) -> f64| -> Vec<(f64, f64)> {
+        reports.iter().map(|r| (r.rpm, f(r))).collect()
+    };
+    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    let (engine, load, cycles, controller, seed) = reports.first().map_or_else(
+        || (String::new(), 0.0, 0, String::new(), 0),
+        |r| {
+            (
+                r.engine.clone(),
+                r.load,
+                r.cycles,
+                r.controller.clone(),
+                r.seed,
+            )
+        },
+    );
+    let mut fig = TimeTraces::new(format!(
+        "Speed sweep: {engine}, load {load}, {cycles} cycles per speed, controller {controller}, seed {seed}"
+    ))
+    .x_label("engine speed [rpm]");
+    let mut share = Panel::new("share of events [%]").y_range(0.0, 100.0);
+    share = sweep_series(
+        share,
+        "infeasible events (% of planned)",
+        palette(1),
+        series(&|r| percent(r.total.infeasible, r.total.events + r.total.skipped)),
+    );
+    share = sweep_series(
+        share,
+        "failed transitions (% of flown)",
+        palette(0),
+        series(&|r| percent(r.total.failures, r.total.transitions)),
+    );
+    let mut velocity = Panel::new("contact velocity [m/s]");
+    velocity = sweep_series(
+        velocity,
+        "mean",
+        palette(0),
+        series(&|r| nan(r.total.contact_velocity_mean_mps)),
+    );
+    velocity = sweep_series(
+        velocity,
+        "max",
+        palette(1),
+        series(&|r| nan(r.total.contact_velocity_max_mps)),
+    );
+    let timing = sweep_series(
+        Panel::new("timing error |err| p99 [deg]"),
+        "|timing error| p99",
+        palette(2),
+        series(&|r| nan(r.total.timing_error_p99_deg)),
+    );
+    let energy = sweep_series(
+        Panel::new("energy per event [J]"),
+        "supply energy per event",
+        palette(4),
+        series(&|r| nan(r.total.energy_per_event_j)),
+    );
+    for panel in [share, velocity, timing, energy] {
+        fig = fig.panel(fitted(panel));
+    }
+    if let Some(rpm) = first {
+        fig = fig.marker(rpm, format!("first infeasible events ({rpm} rpm)"));
+    }
+    fig
 }

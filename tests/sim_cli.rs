@@ -182,3 +182,190 @@ fn sim_plot_must_be_svg() {
     );
     assert!(err.contains("/nonexistent/dir"), "{err}");
 }
+
+/// Cells of the sweep table's row for `rpm` (first cell the speed).
+fn sweep_row(out: &str, rpm: &str) -> Vec<String> {
+    out.lines()
+        .map(|l| l.split_whitespace().map(String::from).collect::<Vec<_>>())
+        .find(|cells| cells.first().map(String::as_str) == Some(rpm))
+        .unwrap_or_else(|| panic!("no row for {rpm} rpm in\n{out}"))
+}
+
+#[test]
+fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let svg = dir.path().join("sweep.svg");
+    let csv = dir.path().join("sweep.csv");
+    let o = camless(&[
+        "sim",
+        "--rpm-sweep",
+        "1500:6000:4500",
+        "--load",
+        "0.6",
+        "--cycles",
+        "2",
+        "--seed",
+        "1",
+        "--plot",
+        svg.to_str().unwrap(),
+        "--events",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Not a terminal: no progress on stderr.
+    assert!(o.stderr.is_empty(), "{}", stderr(&o));
+    let out = stdout(&o);
+    // Columns: rpm events infeasible (in/ex) degraded skipped clearance landed/trans ...
+    let low = sweep_row(&out, "1500");
+    let high = sweep_row(&out, "6000");
+    assert_eq!(low[1], "32", "{out}");
+    assert_eq!(low[2], "0", "{out}");
+    assert!(high[2].parse::<u64>().unwrap() > 0, "{out}");
+    assert_eq!(high[2], high[4], "every infeasible event degraded: {out}");
+    assert!(
+        out.contains("events first become infeasible at 6000 rpm (none at 1500 rpm)"),
+        "{out}"
+    );
+    for text in [
+        "2 T + r + dwell",
+        "intake  hold_tdc_edge",
+        "exhaust centred",
+    ] {
+        assert!(out.contains(text), "lacks {text:?}: {out}");
+    }
+    assert!(out.contains("figure written to"), "{out}");
+
+    assert_svg(
+        &svg,
+        &[
+            "engine speed [rpm]",
+            "share of events [%]",
+            "infeasible events",
+            "failed transitions",
+            "contact velocity [m/s]",
+            "timing error |err| p99 [deg]",
+            "energy per event [J]",
+            "first infeasible events (6000 rpm)",
+        ],
+    );
+
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert!(lines
+        .next()
+        .unwrap()
+        .starts_with("rpm,valve_index,valve,cycle,kind,target_deg"));
+    let rpms: Vec<&str> = lines.map(|l| l.split(',').next().unwrap()).collect();
+    // 16 valves, 2 cycles, 2 transitions each, per speed, speeds in order.
+    assert_eq!(rpms.len(), 128);
+    assert!(rpms[..64].iter().all(|r| *r == "1500"));
+    assert!(rpms[64..].iter().all(|r| *r == "6000"));
+}
+
+#[test]
+fn rpm_sweep_json_has_one_report_per_speed_ascending() {
+    let o = camless(&[
+        "sim",
+        "--rpm-sweep",
+        "1500:6000:2250",
+        "--load",
+        "0.6",
+        "--cycles",
+        "2",
+        "--seed",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.stderr.is_empty(), "{}", stderr(&o));
+    let v = json(&stdout(&o));
+    has_keys(&v, &["sweep", "first_infeasible_rpm", "degradation_rule"]);
+    let sweep = v["sweep"].as_array().unwrap();
+    let rpms: Vec<f64> = sweep.iter().map(|r| r["rpm"].as_f64().unwrap()).collect();
+    assert_eq!(rpms, [1500.0, 3750.0, 6000.0]);
+    let infeasible: Vec<u64> = sweep
+        .iter()
+        .map(|r| r["total"]["infeasible"].as_u64().unwrap())
+        .collect();
+    assert_eq!(infeasible[0], 0);
+    assert!(infeasible[1] > 0 && infeasible[2] > 0, "{infeasible:?}");
+    assert_eq!(v["first_infeasible_rpm"], 3750.0);
+    assert_eq!(v["degradation_rule"]["intake"], "hold_tdc_edge");
+    assert_eq!(v["degradation_rule"]["exhaust"], "centred");
+    for r in sweep {
+        assert_eq!(r["valves"].as_array().unwrap().len(), 16);
+        assert_eq!(r["cycles"], 2);
+        assert_eq!(r["load"], 0.6);
+    }
+    // Each entry is the report `--rpm` prints at that speed.
+    let one = camless(&[
+        "sim", "--rpm", "1500", "--load", "0.6", "--cycles", "2", "--seed", "1", "--json",
+    ]);
+    assert!(one.status.success(), "{}", stderr(&one));
+    assert_eq!(sweep[0], json(&stdout(&one)));
+}
+
+#[test]
+fn rpm_sweep_with_no_infeasible_event_says_so() {
+    let out = ok(&[
+        "sim",
+        "--rpm-sweep",
+        "1500:1500:100",
+        "--load",
+        "0.6",
+        "--cycles",
+        "1",
+    ]);
+    assert_eq!(sweep_row(&out, "1500")[2], "0", "{out}");
+    assert!(out.contains("no infeasible events in the sweep"), "{out}");
+}
+
+#[test]
+fn bad_rpm_sweeps_exit_2_naming_the_flag_and_the_value() {
+    for (value, expected) in [
+        ("1000:6000", "FROM:TO:STEP"),
+        ("1000:6000:", "FROM:TO:STEP"),
+        ("1000:2000:500:5", "FROM:TO:STEP"),
+        ("1000:6000:0", "0 < STEP"),
+        ("1000:6000:-500", "0 < STEP"),
+        ("6000:1000:500", "FROM <= TO"),
+        ("1000:abc:500", "not a finite number"),
+        ("x:6000:500", "not a finite number"),
+        ("1000:inf:500", "not a finite number"),
+        ("500:6000:500", "speed range"),
+        ("1000:9000:500", "speed range"),
+        ("-1000:6000:500", "speed range"),
+        ("1000:6000:1", "at most 200 speeds"),
+    ] {
+        let err = fails(&["sim", "--rpm-sweep", value, "--load", "0.6"], 2);
+        assert!(
+            err.contains("--rpm-sweep") && err.contains(value) && err.contains(expected),
+            "{value}: {err}"
+        );
+    }
+}
+
+#[test]
+fn rpm_and_rpm_sweep_exclude_each_other_and_one_is_required() {
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--rpm-sweep",
+            "1000:2000:500",
+            "--load",
+            "0.6",
+        ],
+        2,
+    );
+    assert!(
+        err.contains("--rpm ") && err.contains("--rpm-sweep") && err.contains("cannot be used"),
+        "{err}"
+    );
+    let err = fails(&["sim", "--load", "0.6"], 2);
+    assert!(
+        err.contains("--rpm") && err.contains("--rpm-sweep"),
+        "{err}"
+    );
+}

@@ -350,7 +350,7 @@ impl EngineConfig {
             )),
             (Layout::Vee, Some(a)) => {
                 check("bank_angle_deg", a, 15.0, 180.0, "deg")?;
-                if self.cylinders % 2 == 0 {
+                if self.cylinders.is_multiple_of(2) {
                     Ok(())
                 } else {
                     Err(out_of_range(

@@ -210,7 +210,8 @@ pub struct Figures {
 }
 
 impl Figures {
-    fn of(records: &[&EventRecord], counts: &ValveCounts) -> Self {
+    /// The figures of `records` (one valve's, or all pooled) with the scheduler's `counts`.
+    pub fn of(records: &[&EventRecord], counts: &ValveCounts) -> Self {
         let velocities: Vec<f64> = records
             .iter()
             .filter_map(|r| r.contact_velocity_mps)

@@ -192,32 +192,78 @@ impl<'a> ValveRunner<'a> {
         next: Option<&EventTargets>,
         mut trace: Option<(f64, &mut Vec<Snapshot<'a>>)>,
     ) -> [EventRecord; 2] {
-        // A command takes effect at the first controller sample at or after the time it is
-        // given for; asking half a sample early makes that the sample nearest the ideal
-        // instant, so the sampling adds no bias to the timing error (only +-half a sample).
-        let half_tick = 0.5 * self.session.sample_period_s();
-        let open_at = |me: &Self, e: &EventTargets| {
-            me.crank.time_at(e.open_deg) - me.open_release_s - half_tick
-        };
+        let opening = self.open_traced(event, &mut trace);
+        let closing = self.close_traced(event, next, &mut trace);
+        [opening, closing]
+    }
 
-        let t_open = open_at(self, event);
-        let t_close = self.crank.time_at(event.close_deg)
+    /// Half a controller sample [s]. A command takes effect at the first controller sample at
+    /// or after the time it is given for; asking half a sample early makes that the sample
+    /// nearest the ideal instant, so the sampling adds no bias to the timing error.
+    fn half_sample_s(&self) -> f64 {
+        0.5 * self.session.sample_period_s()
+    }
+
+    /// When the opening of `event` is commanded, from the estimates now [s].
+    pub fn open_command_s(&self, event: &EventTargets) -> f64 {
+        self.crank.time_at(event.open_deg) - self.open_release_s - self.half_sample_s()
+    }
+
+    /// When the closing of `event` is commanded, from the estimates now [s].
+    pub fn close_command_s(&self, event: &EventTargets) -> f64 {
+        self.crank.time_at(event.close_deg)
             - self.close_release_s
             - self.close_transition_s
-            - half_tick;
-        let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
-        let o = self.transition(t_open, w, &mut trace);
-        let opening = self.record(event, EventKind::Open, &o, self.gas_at_open_n);
-        learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
+            - self.half_sample_s()
+    }
 
-        let next_open = next.map(|e| open_at(self, e));
-        let w = next_open.map_or(self.window_s, |t| {
-            (t - t_close).min(self.window_s).max(MIN_WINDOW_S)
+    /// The opening of `event` alone (the first half of [`ValveRunner::fly`]).
+    pub fn open(&mut self, event: &EventTargets) -> EventRecord {
+        self.open_traced(event, &mut None)
+    }
+
+    /// The closing of `event` alone (the second half of [`ValveRunner::fly`]), after its
+    /// opening.
+    pub fn close(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> EventRecord {
+        self.close_traced(event, next, &mut None)
+    }
+
+    fn open_traced(
+        &mut self,
+        event: &EventTargets,
+        trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    ) -> EventRecord {
+        let t_open = self.open_command_s(event);
+        let t_close = self.close_command_s(event);
+        let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
+        let o = self.transition(t_open, w, trace);
+        learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
+        self.record(event, EventKind::Open, &o, self.gas_at_open_n)
+    }
+
+    fn close_traced(
+        &mut self,
+        event: &EventTargets,
+        next: Option<&EventTargets>,
+        trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
+    ) -> EventRecord {
+        let t_close = self.close_command_s(event);
+        let w = next.map_or(self.window_s, |e| {
+            (self.open_command_s(e) - t_close)
+                .min(self.window_s)
+                .max(MIN_WINDOW_S)
         });
-        let o = self.transition(t_close, w, &mut trace);
-        let closing = self.record(event, EventKind::Close, &o, 0.0);
+        let o = self.transition(t_close, w, trace);
         learn(&mut self.close_release_s, &mut self.close_transition_s, &o);
-        [opening, closing]
+        self.record(event, EventKind::Close, &o, 0.0)
+    }
+
+    /// A restart: holds on to `t_s`, then puts the armature at rest in the neutral position
+    /// with both coils off (what a restarted valve process finds) and starts up onto the closed
+    /// seat. Returns the start-up time [s], `None` if it did not hold within `limit_s`.
+    pub fn restart_from_neutral(&mut self, t_s: f64, limit_s: f64) -> Option<f64> {
+        self.session.hold_until(t_s);
+        self.session.start_up_from_neutral(limit_s)
     }
 
     fn transition(

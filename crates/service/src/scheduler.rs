@@ -1,0 +1,469 @@
+//! The crank-angle scheduler process: it plans every cycle, sends each valve its commands and
+//! the crank, collects the valves' transitions and heartbeats, and reports what happened,
+//! including what did not arrive.
+//!
+//! Virtual time: per cycle, the commands of the cycle, then a grant up to the cycle's end; the
+//! next cycle starts when every live valve has acknowledged. A valve that does not acknowledge
+//! within [`SchedulerOptions::ack_timeout`] is taken as down (its process died) and no longer
+//! waited for until it announces itself again (a restarted process).
+//!
+//! Real time: the engine turns with the wall clock; commands go out
+//! [`SchedulerOptions::lookahead_cycles`] cycles ahead, the crank every
+//! [`SchedulerOptions::crank_period`].
+
+use std::time::{Duration, Instant};
+
+use camless_bus::{
+    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, Transport,
+    ValveCommand, ValveEvent, Wake,
+};
+use camless_engine::{OperatingPoint, Scheduler, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG};
+use camless_enginesim::{EventRecord, Figures};
+use serde::Serialize;
+
+use crate::convert::{command_message, event_record};
+use crate::spec::{Clock, RunSpec};
+use crate::ServiceError;
+
+/// How the scheduler runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SchedulerOptions {
+    /// Every valve must announce itself within this (processes start, design their
+    /// controllers).
+    pub ready_timeout: Duration,
+    /// Virtual time: a valve that does not acknowledge an epoch within this is taken as down.
+    pub ack_timeout: Duration,
+    /// Real time: stop after this long (`None`: after the run's cycles, or on a signal).
+    pub duration: Option<Duration>,
+    /// Real time: period of the crank state.
+    pub crank_period: Duration,
+    /// Real time: cycles the commands go out ahead of their cycle.
+    pub lookahead_cycles: u64,
+    /// Period of the status callback.
+    pub status_period: Duration,
+}
+
+impl Default for SchedulerOptions {
+    fn default() -> Self {
+        Self {
+            ready_timeout: Duration::from_secs(60),
+            ack_timeout: Duration::from_secs(5),
+            duration: None,
+            crank_period: Duration::from_millis(10),
+            lookahead_cycles: 2,
+            status_period: Duration::from_secs(1),
+        }
+    }
+}
+
+/// One valve, as the scheduler saw it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ValveStatus {
+    pub index: usize,
+    pub valve: String,
+    pub kind: ValveKind,
+    /// Transitions commanded (two per event sent).
+    pub commanded: u64,
+    /// Transitions reported.
+    pub reported: u64,
+    /// Commanded transitions that never arrived (the valve was down, or did not fly them).
+    pub missing: u64,
+    /// Valve processes seen (1, plus one per restart).
+    pub processes: u64,
+    /// Epochs the valve was waited for in vain (virtual time).
+    pub down_epochs: u64,
+    /// Lost or reordered messages on the valve's event stream.
+    pub event_gaps: u64,
+    /// The valve's own count of lost or reordered crank and command messages.
+    pub valve_gaps: u64,
+    /// Real time: transitions the valve computed late (from its heartbeats).
+    pub missed_deadlines: u64,
+    /// The last state the valve reported.
+    pub state: String,
+    #[serde(flatten)]
+    pub figures: Figures,
+}
+
+/// What a run of the service measured.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ServiceReport {
+    pub engine: String,
+    pub clock: Clock,
+    pub rpm: f64,
+    pub load: f64,
+    /// Cycles planned and sent.
+    pub cycles: u64,
+    pub seed: u64,
+    pub controller: String,
+    pub scenario: String,
+    /// Engine time covered [s].
+    pub engine_s: f64,
+    /// Wall time of the run, from the first command to the last acknowledgement [s].
+    pub wall_s: f64,
+    /// `engine_s / wall_s`.
+    pub real_time_factor: f64,
+    pub scheduler: String,
+    pub valves: Vec<ValveStatus>,
+    pub total: Figures,
+    /// Over all valves.
+    pub missing: u64,
+    pub lost_messages: u64,
+    pub missed_deadlines: u64,
+    pub restarts: u64,
+    /// Every transition received, in valve order then time (not serialised with the report).
+    #[serde(skip)]
+    pub events: Vec<EventRecord>,
+}
+
+struct Valve<T: Transport> {
+    commands: T::Tx<ValveCommand>,
+    events: T::Rx<ValveEvent>,
+    acks: T::Rx<EpochAck>,
+    health: T::Rx<Health>,
+    records: Vec<EventRecord>,
+    acked_s: f64,
+    up: bool,
+    announced: bool,
+    pids: Vec<u32>,
+    commanded: u64,
+    down_epochs: u64,
+    missed_deadlines: u64,
+    valve_gaps: u64,
+    state: Option<HealthState>,
+    name: String,
+    kind: ValveKind,
+    /// Sequence check of the event stream of the valve's current process; a restarted process
+    /// is a new sender, whose sequence starts at 1 again.
+    event_seq: GapCounter,
+    /// Losses and reorderings of earlier processes' event streams.
+    earlier_event_gaps: u64,
+}
+
+/// Runs the scheduler of `spec` until its cycles are done (virtual time, or real time without a
+/// duration), its duration passed, or a termination signal; `status` is called once every
+/// valve has announced itself (engine time 0), then every [`SchedulerOptions::status_period`]
+/// with the valves so far and the engine time.
+pub fn run_scheduler<T: Transport>(
+    transport: &T,
+    spec: &RunSpec,
+    options: &SchedulerOptions,
+    status: &mut dyn FnMut(&[ValveStatus], f64),
+) -> Result<ServiceReport, ServiceError> {
+    let e = &spec.engine_id;
+    let ids = spec.valve_ids()?;
+    let kinds = spec.engine.valve_ids();
+    let mut crank_tx = transport.sender(&Stream::crank(e))?;
+    let mut valves: Vec<Valve<T>> = Vec::with_capacity(ids.len());
+    for (vid, kind) in ids.iter().zip(&kinds) {
+        valves.push(Valve {
+            events: transport.receiver(&Stream::event(e, vid))?,
+            acks: transport.receiver(&Stream::ack(e, vid))?,
+            health: transport.receiver(&Stream::health(e, vid))?,
+            commands: transport.sender(&Stream::command(e, vid))?,
+            records: Vec::new(),
+            acked_s: f64::NEG_INFINITY,
+            up: false,
+            announced: false,
+            pids: Vec::new(),
+            commanded: 0,
+            down_epochs: 0,
+            missed_deadlines: 0,
+            valve_gaps: 0,
+            state: None,
+            name: vid.as_str().to_string(),
+            kind: kind.kind,
+            event_seq: GapCounter::new(),
+            earlier_event_gaps: 0,
+        });
+    }
+    let names: Vec<String> = ids.iter().map(|v| v.as_str().to_string()).collect();
+
+    // Every valve announces itself once its receivers exist.
+    let started = Instant::now();
+    while valves.iter().any(|v| !v.announced) {
+        if started.elapsed() > options.ready_timeout {
+            let missing: Vec<&str> = valves
+                .iter()
+                .filter(|v| !v.announced)
+                .map(|v| v.name.as_str())
+                .collect();
+            return Err(ServiceError::NotReady {
+                waited_s: options.ready_timeout.as_secs_f64(),
+                missing: missing.join(", "),
+            });
+        }
+        if transport.wait(Duration::from_millis(50))? == Wake::Terminate {
+            return Err(ServiceError::NotReady {
+                waited_s: started.elapsed().as_secs_f64(),
+                missing: "(terminated while waiting)".into(),
+            });
+        }
+        drain(&mut valves, &names, f64::NEG_INFINITY)?;
+    }
+
+    // Everyone is there: say so (engine time 0).
+    status(&statuses(&valves, &[]), 0.0);
+    let mut scheduler = Scheduler::new(spec.engine.clone(), ValveTiming::default())?;
+    let point = OperatingPoint {
+        rpm: spec.op.rpm,
+        load: spec.op.load,
+    };
+    let crank = spec.crank()?;
+    let wall = Instant::now();
+    let mut last_status = Instant::now();
+    let mut planned = 0;
+    let mut stopped_early = false;
+    let crank_state = |c: u64, flags: u32, grant: f64| CrankState {
+        time_s: crank.time_at(CYCLE_DEG * c as f64),
+        angle_deg: CYCLE_DEG * c as f64,
+        rpm: spec.op.rpm,
+        granted_until_s: grant,
+        cycle: c as i64,
+        flags,
+        ..CrankState::default()
+    };
+
+    match spec.clock {
+        Clock::Virtual => {
+            for c in 0..spec.op.cycles {
+                let plan = scheduler.plan_cycle(c, point)?;
+                planned = c + 1;
+                for cmd in &plan.commands {
+                    send_command(&mut valves[cmd.valve_index], cmd);
+                }
+                let grant = crank.time_at(CYCLE_DEG * (c + 1) as f64);
+                crank_tx.send(crank_state(c, CrankState::VIRTUAL, grant))?;
+                if !await_acks(transport, &mut valves, &names, grant, options)? {
+                    stopped_early = true;
+                    break;
+                }
+                if last_status.elapsed() >= options.status_period {
+                    last_status = Instant::now();
+                    status(&statuses(&valves, &[]), grant);
+                }
+            }
+            let end = crank.time_at(CYCLE_DEG * planned as f64);
+            crank_tx.send(crank_state(
+                planned,
+                CrankState::VIRTUAL | CrankState::STOP,
+                end,
+            ))?;
+            await_stopped(transport, &mut valves, &names, options.ack_timeout)?;
+        }
+        Clock::Real => {
+            let mut last_crank: Option<Instant> = None;
+            loop {
+                let now_s = wall.elapsed().as_secs_f64();
+                let angle = crank.angle_at(now_s);
+                let cycle_now = (angle / CYCLE_DEG).floor().max(0.0) as u64;
+                let done =
+                    planned >= spec.op.cycles && now_s >= crank.time_at(CYCLE_DEG * planned as f64);
+                let timed_out = options.duration.is_some_and(|d| wall.elapsed() >= d);
+                if done || timed_out {
+                    break;
+                }
+                while planned < spec.op.cycles && planned <= cycle_now + options.lookahead_cycles {
+                    let plan = scheduler.plan_cycle(planned, point)?;
+                    for cmd in &plan.commands {
+                        send_command(&mut valves[cmd.valve_index], cmd);
+                    }
+                    planned += 1;
+                }
+                if last_crank.is_none_or(|t| t.elapsed() >= options.crank_period) {
+                    last_crank = Some(Instant::now());
+                    crank_tx.send(CrankState {
+                        time_s: now_s,
+                        angle_deg: angle,
+                        rpm: spec.op.rpm,
+                        cycle: cycle_now as i64,
+                        ..CrankState::default()
+                    })?;
+                }
+                if last_status.elapsed() >= options.status_period {
+                    last_status = Instant::now();
+                    status(&statuses(&valves, &[]), now_s);
+                }
+                if transport.wait(options.crank_period)? == Wake::Terminate {
+                    stopped_early = true;
+                    break;
+                }
+                drain(&mut valves, &names, f64::NEG_INFINITY)?;
+            }
+            let now_s = wall.elapsed().as_secs_f64();
+            crank_tx.send(CrankState {
+                time_s: now_s,
+                angle_deg: crank.angle_at(now_s),
+                rpm: spec.op.rpm,
+                flags: CrankState::STOP,
+                ..CrankState::default()
+            })?;
+            await_stopped(transport, &mut valves, &names, Duration::from_millis(500))?;
+        }
+    }
+    drain(&mut valves, &names, f64::NEG_INFINITY)?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    let engine_s = match spec.clock {
+        Clock::Virtual => crank.time_at(CYCLE_DEG * planned as f64),
+        Clock::Real => wall_s,
+    };
+    let _ = stopped_early;
+
+    let diagnostics = scheduler.diagnostics();
+    let counts: Vec<ValveCounts> = (0..valves.len())
+        .map(|k| diagnostics.per_valve.get(k).copied().unwrap_or_default())
+        .collect();
+    let list = statuses(&valves, &counts);
+    let events: Vec<EventRecord> = valves.iter().flat_map(|v| v.records.clone()).collect();
+    let all: Vec<&EventRecord> = events.iter().collect();
+    Ok(ServiceReport {
+        engine: spec.engine.name.clone(),
+        clock: spec.clock,
+        rpm: spec.op.rpm,
+        load: spec.op.load,
+        cycles: planned,
+        seed: spec.op.seed,
+        controller: spec.controller.name().to_string(),
+        scenario: spec.scenario.name.clone(),
+        engine_s,
+        wall_s,
+        real_time_factor: if wall_s > 0.0 { engine_s / wall_s } else { 0.0 },
+        scheduler: diagnostics.to_string(),
+        total: Figures::of(&all, &diagnostics.total),
+        missing: list.iter().map(|v| v.missing).sum(),
+        lost_messages: list.iter().map(|v| v.event_gaps + v.valve_gaps).sum(),
+        missed_deadlines: list.iter().map(|v| v.missed_deadlines).sum(),
+        restarts: list.iter().map(|v| v.processes.saturating_sub(1)).sum(),
+        valves: list,
+        events,
+    })
+}
+
+/// Sends one command; a valve whose buffer stays full (its process is gone) is taken as down,
+/// and the transitions count as commanded (and so as missing, unless they arrive).
+fn send_command<T: Transport>(valve: &mut Valve<T>, cmd: &camless_engine::ValveCommand) {
+    valve.commanded += 2;
+    if valve.commands.send(command_message(cmd)).is_err() {
+        valve.up = false;
+    }
+}
+
+/// Waits until every live valve has acknowledged `grant`; `false` on a termination signal.
+fn await_acks<T: Transport>(
+    transport: &T,
+    valves: &mut [Valve<T>],
+    names: &[String],
+    grant: f64,
+    options: &SchedulerOptions,
+) -> Result<bool, ServiceError> {
+    let since = Instant::now();
+    loop {
+        drain(valves, names, grant)?;
+        if valves.iter().all(|v| !v.up || v.acked_s >= grant) {
+            return Ok(true);
+        }
+        if since.elapsed() > options.ack_timeout {
+            for v in valves.iter_mut().filter(|v| v.up && v.acked_s < grant) {
+                v.up = false;
+                v.down_epochs += 1;
+            }
+            return Ok(true);
+        }
+        if transport.wait(Duration::from_millis(100))? == Wake::Terminate {
+            return Ok(false);
+        }
+    }
+}
+
+/// Waits (at most `limit`) until every live valve has reported its last transitions and that
+/// it stops (its last heartbeat follows its last event).
+fn await_stopped<T: Transport>(
+    transport: &T,
+    valves: &mut [Valve<T>],
+    names: &[String],
+    limit: Duration,
+) -> Result<(), ServiceError> {
+    let since = Instant::now();
+    loop {
+        drain(valves, names, f64::NEG_INFINITY)?;
+        let running = valves
+            .iter()
+            .any(|v| v.up && v.state != Some(HealthState::Stopping));
+        if !running || since.elapsed() > limit {
+            return Ok(());
+        }
+        transport.wait(Duration::from_millis(50))?;
+    }
+}
+
+/// Takes every waiting event, acknowledgement and heartbeat.
+fn drain<T: Transport>(
+    valves: &mut [Valve<T>],
+    names: &[String],
+    grant: f64,
+) -> Result<(), ServiceError> {
+    for (k, v) in valves.iter_mut().enumerate() {
+        while let Some(e) = v.events.try_recv()? {
+            let seq = e.header.seq;
+            if seq == 1 && v.event_seq.last_seq().is_some() {
+                v.earlier_event_gaps += v.event_seq.lost() + v.event_seq.reordered();
+                v.event_seq = GapCounter::new();
+            }
+            v.event_seq.observe(seq);
+            v.records.push(event_record(&e, &names[k])?);
+        }
+        while let Some(a) = v.acks.try_recv()? {
+            v.acked_s = v.acked_s.max(a.ack_until_s);
+        }
+        while let Some(h) = v.health.try_recv()? {
+            let state = h.state()?;
+            if !v.pids.contains(&h.process_id) {
+                // A new process (a restart): it cannot have seen the grant sent before it
+                // existed, so it is waited for from the next one on.
+                v.pids.push(h.process_id);
+                v.acked_s = grant;
+            }
+            v.announced = true;
+            v.up = true;
+            v.state = Some(state);
+            v.missed_deadlines = v.missed_deadlines.max(h.missed_deadlines);
+            v.valve_gaps = v.valve_gaps.max(h.gaps_seen);
+        }
+    }
+    Ok(())
+}
+
+fn statuses<T: Transport>(valves: &[Valve<T>], counts: &[ValveCounts]) -> Vec<ValveStatus> {
+    valves
+        .iter()
+        .enumerate()
+        .map(|(k, v)| {
+            let refs: Vec<&EventRecord> = v.records.iter().collect();
+            let reported = v.records.len() as u64;
+            ValveStatus {
+                index: k,
+                valve: v.name.clone(),
+                kind: v.kind,
+                commanded: v.commanded,
+                reported,
+                missing: v.commanded.saturating_sub(reported),
+                processes: v.pids.len() as u64,
+                down_epochs: v.down_epochs,
+                event_gaps: v.earlier_event_gaps + v.event_seq.lost() + v.event_seq.reordered(),
+                valve_gaps: v.valve_gaps,
+                missed_deadlines: v.missed_deadlines,
+                state: v.state.map_or("unknown", state_name).to_string(),
+                figures: Figures::of(&refs, &counts.get(k).copied().unwrap_or_default()),
+            }
+        })
+        .collect()
+}
+
+fn state_name(s: HealthState) -> &'static str {
+    match s {
+        HealthState::Starting => "starting",
+        HealthState::Holding => "holding",
+        HealthState::Running => "running",
+        HealthState::Faulted => "faulted",
+        HealthState::Stopping => "stopped",
+    }
+}

@@ -1,0 +1,453 @@
+//! One valve controller process: it receives its commands and the crank, flies its events with
+//! the simulation's [`ValveRunner`] (the plant behind the actuator is the simulated one today),
+//! and reports every transition, its epoch acknowledgements and heartbeats.
+//!
+//! An event is flown once the valve knows the event after it (whose opening bounds the closing's
+//! measuring window), or knows there is none (the scheduler's stop): exactly what the in-process
+//! simulation does, so both give the same transitions.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use camless_bus::{
+    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, Transport,
+    ValveCommand, ValveEvent, Wake,
+};
+use camless_engine::{Blowdown, OperatingPoint, Scheduler, ValveTiming};
+use camless_enginesim::{
+    plain_world, valve_bench, valve_world, EventRecord, EventTargets, ValveRunner,
+};
+
+use crate::convert::{event_message, targets_of};
+use crate::spec::{Clock, RunSpec};
+use crate::ServiceError;
+
+/// How a valve process runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValveOptions {
+    /// The process was restarted after a crash: it finds the armature at rest in the neutral
+    /// position and starts up onto the closed seat before it flies anything; events whose
+    /// opening was due before it holds again are not flown (the scheduler reports them missing).
+    pub restarted: bool,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// Real time: a transition computed later than this after its command instant counts as a
+    /// missed deadline.
+    pub deadline: Duration,
+    /// With no message from the scheduler for this long the valve stops (an orphan).
+    pub orphan_timeout: Duration,
+}
+
+impl Default for ValveOptions {
+    fn default() -> Self {
+        Self {
+            restarted: false,
+            heartbeat: Duration::from_secs(1),
+            deadline: Duration::from_millis(1),
+            orphan_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// Longest start-up from neutral [s] before the valve reports itself faulted.
+const START_UP_LIMIT_S: f64 = 0.5;
+
+/// What a valve process did.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct ValveSummary {
+    /// Transitions flown and reported.
+    pub transitions: u64,
+    /// Events received but not flown (a restarted valve's, due before it held again).
+    pub not_flown: u64,
+    /// Real time: transitions computed later than the deadline after their instant.
+    pub missed_deadlines: u64,
+    /// Messages lost or reordered on the crank and command streams.
+    pub gaps: u64,
+    /// Start-up from neutral after a restart [s].
+    pub start_up_s: Option<f64>,
+    /// The scheduler stopped the run (rather than a signal or an orphan timeout).
+    pub stopped_by_scheduler: bool,
+}
+
+struct Ports<T: Transport> {
+    crank: T::Rx<CrankState>,
+    commands: T::Rx<ValveCommand>,
+    events: T::Tx<ValveEvent>,
+    acks: T::Tx<EpochAck>,
+    health: T::Tx<Health>,
+}
+
+/// Everything the loop keeps between wake-ups.
+struct State {
+    index: usize,
+    name: String,
+    queue: VecDeque<EventTargets>,
+    gas: Option<Blowdown>,
+    received_any: bool,
+    /// Latest crank state and when it arrived (real time aligns its engine clock on it).
+    crank: Option<(CrankState, Instant)>,
+    /// The latest virtual-time grant not yet acknowledged.
+    pending_grant: Option<f64>,
+    stop: bool,
+    last_heard: Instant,
+    last_heartbeat: Option<Instant>,
+    summary: ValveSummary,
+    health_state: HealthState,
+    last_command_seq: u64,
+    /// Sequence checks of the crank and command streams: from sequence 1 for a valve there
+    /// from the start, from the first message seen for a restarted one (it joins streams
+    /// already under way).
+    crank_seq: GapCounter,
+    command_seq: GapCounter,
+}
+
+/// Runs valve `index` of `spec` until the scheduler stops the run, a termination signal, or
+/// the orphan timeout.
+pub fn run_valve<T: Transport>(
+    transport: &T,
+    spec: &RunSpec,
+    index: usize,
+    options: &ValveOptions,
+) -> Result<ValveSummary, ServiceError> {
+    let ids = spec.valve_ids()?;
+    let engine_ids = spec.engine.valve_ids();
+    let (Some(vid), Some(engine_vid)) = (ids.get(index), engine_ids.get(index)) else {
+        return Err(ServiceError::NoSuchValve {
+            index,
+            count: ids.len(),
+        });
+    };
+    let e = &spec.engine_id;
+    // Receivers first: a receiver only gets what is sent after it exists.
+    let mut ports = Ports::<T> {
+        crank: transport.receiver(&Stream::crank(e))?,
+        commands: transport.receiver(&Stream::command(e, vid))?,
+        events: transport.sender(&Stream::event(e, vid))?,
+        acks: transport.sender(&Stream::ack(e, vid))?,
+        health: transport.sender(&Stream::health(e, vid))?,
+    };
+    let mut st = State {
+        index,
+        name: vid.as_str().to_string(),
+        queue: VecDeque::new(),
+        gas: None,
+        received_any: false,
+        crank: None,
+        pending_grant: None,
+        stop: false,
+        last_heard: Instant::now(),
+        last_heartbeat: None,
+        summary: ValveSummary::default(),
+        health_state: HealthState::Starting,
+        last_command_seq: 0,
+        crank_seq: joining_if(options.restarted),
+        command_seq: joining_if(options.restarted),
+    };
+    // The controller design takes a while: make it before announcing the valve, for the gas
+    // force the valve expects from its own plan of the first cycles. The first command decides;
+    // a different gas force than expected means a second design (the same design from the same
+    // world either way, so the transitions do not depend on the guess).
+    let plain = plain_world(&spec.scenario, spec.op.seed);
+    let expected_world = valve_world(&plain, engine_vid.kind, expected_gas(spec, index)?.as_ref());
+    let (expected_bench, _) = valve_bench(&expected_world, &plain, spec.controller)?;
+    st.heartbeat(&mut ports, options, true);
+
+    // Until the first command (or the stop) the valve only holds: its world depends on the
+    // gas force the first command brings. A restarted valve also waits for the crank, to know
+    // when it came back.
+    while !(st.stop || (st.received_any && (!options.restarted || st.crank.is_some()))) {
+        // Nothing to fly yet: every grant is done at once.
+        if let Some(grant) = st.pending_grant.take() {
+            st.ack(&mut ports, grant)?;
+        }
+        if !st.poll(transport, &mut ports, options, None)? {
+            return Ok(st.summary);
+        }
+    }
+
+    let world = valve_world(&plain, engine_vid.kind, st.gas.as_ref());
+    let redesigned;
+    let bench = if world == expected_world {
+        &expected_bench
+    } else {
+        redesigned = valve_bench(&world, &plain, spec.controller)?.0;
+        &redesigned
+    };
+    let gas_at_open_n = st.gas.map_or(0.0, |g| g.force_at_evo_n());
+    let mut runner = ValveRunner::new(
+        bench,
+        index,
+        &st.name,
+        spec.crank()?,
+        gas_at_open_n,
+        spec.window_s(),
+    )?;
+    let mut ready_s = 0.0;
+    if options.restarted {
+        let now = st.crank.map_or(0.0, |(c, _)| c.time_s);
+        st.summary.start_up_s = runner.restart_from_neutral(now, START_UP_LIMIT_S);
+        if st.summary.start_up_s.is_none() {
+            st.health_state = HealthState::Faulted;
+        }
+        ready_s = runner.session().plant_state().time_s;
+    }
+    if st.health_state != HealthState::Faulted {
+        st.health_state = HealthState::Holding;
+    }
+    st.heartbeat(&mut ports, options, true);
+
+    // Half an event done: the opening flown, the closing not yet (real time).
+    let mut opened = false;
+    let end_s = runner
+        .session()
+        .plant_state()
+        .time_s
+        .max(spec.crank()?.time_at(720.0 * spec.op.cycles as f64));
+    loop {
+        // A restarted valve does not fly what was due before it held again.
+        while !opened
+            && st
+                .queue
+                .front()
+                .is_some_and(|e| runner.open_command_s(e) < ready_s)
+        {
+            st.queue.pop_front();
+            st.summary.not_flown += 1;
+        }
+        match spec.clock {
+            Clock::Virtual => {
+                // Fly every event whose successor is known (all of them once stopped).
+                while st.queue.len() >= 2 || (st.stop && !st.queue.is_empty()) {
+                    let Some(ev) = st.queue.pop_front() else {
+                        break;
+                    };
+                    let records = runner.fly(&ev, st.queue.front());
+                    for r in &records {
+                        st.report(&mut ports, r)?;
+                    }
+                }
+                if st.stop {
+                    runner.hold_until(end_s);
+                    st.ack(&mut ports, end_s)?;
+                    break;
+                }
+                if let Some(grant) = st.pending_grant.take() {
+                    st.ack(&mut ports, grant)?;
+                }
+                if !st.poll(transport, &mut ports, options, None)? {
+                    break;
+                }
+            }
+            Clock::Real => {
+                if st.stop {
+                    break;
+                }
+                let now = st.engine_now();
+                let due = st.queue.front().map(|e| {
+                    if opened {
+                        runner.close_command_s(e)
+                    } else {
+                        runner.open_command_s(e)
+                    }
+                });
+                match (due, now) {
+                    (Some(due), Some(now)) if now >= due => {
+                        if now - due > options.deadline.as_secs_f64() {
+                            st.summary.missed_deadlines += 1;
+                        }
+                        let Some(ev) = st.queue.front().copied() else {
+                            continue;
+                        };
+                        let record = if opened {
+                            st.queue.pop_front();
+                            runner.close(&ev, st.queue.front())
+                        } else {
+                            runner.open(&ev)
+                        };
+                        opened = !opened;
+                        st.report(&mut ports, &record)?;
+                        st.health_state = HealthState::Running;
+                    }
+                    _ => {
+                        let wait = match (due, now) {
+                            (Some(due), Some(now)) => Some(Duration::from_secs_f64(due - now)),
+                            _ => None,
+                        };
+                        if !st.poll(transport, &mut ports, options, wait)? {
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    st.health_state = HealthState::Stopping;
+    st.heartbeat(&mut ports, options, true);
+    Ok(st.summary)
+}
+
+fn joining_if(restarted: bool) -> GapCounter {
+    if restarted {
+        GapCounter::joining()
+    } else {
+        GapCounter::new()
+    }
+}
+
+/// The blowdown of the valve's first planned event (the scheduler's plan of the first cycles,
+/// made here as the scheduler makes it), `None` for an intake valve or none planned.
+fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, ServiceError> {
+    let mut scheduler = Scheduler::new(spec.engine.clone(), ValveTiming::default())?;
+    let point = OperatingPoint {
+        rpm: spec.op.rpm,
+        load: spec.op.load,
+    };
+    for c in 0..spec.op.cycles.min(4) {
+        let plan = scheduler.plan_cycle(c, point)?;
+        if let Some(cmd) = plan.commands.iter().find(|c| c.valve_index == index) {
+            return Ok(cmd.gas);
+        }
+    }
+    Ok(None)
+}
+
+impl State {
+    /// Engine time now, from the last crank state and the time since it arrived.
+    fn engine_now(&self) -> Option<f64> {
+        self.crank
+            .map(|(c, at)| c.time_s + at.elapsed().as_secs_f64())
+    }
+
+    /// Waits for messages (at most `wait`, and never past the next heartbeat), drains them and
+    /// sends a heartbeat when due. `false` when the process is to stop now (signal, orphan).
+    fn poll<T: Transport>(
+        &mut self,
+        transport: &T,
+        ports: &mut Ports<T>,
+        options: &ValveOptions,
+        wait: Option<Duration>,
+    ) -> Result<bool, ServiceError> {
+        let timeout = wait.map_or(options.heartbeat, |w| w.min(options.heartbeat));
+        if self.drain(ports)? == 0 {
+            match transport.wait(timeout)? {
+                Wake::Terminate => return Ok(false),
+                Wake::Ready => {
+                    self.drain(ports)?;
+                }
+                Wake::Timeout => {}
+            }
+        }
+        self.heartbeat(ports, options, false);
+        Ok(self.last_heard.elapsed() < options.orphan_timeout)
+    }
+
+    /// Takes every waiting command and crank state; returns how many.
+    fn drain<T: Transport>(&mut self, ports: &mut Ports<T>) -> Result<usize, ServiceError> {
+        let mut n = 0;
+        // Commands before the crank: the scheduler sends an epoch's commands before its grant
+        // and its last commands before the stop.
+        loop {
+            while let Some(cmd) = ports.commands.try_recv()? {
+                n += 1;
+                self.last_command_seq = cmd.header.seq;
+                self.command_seq.observe(cmd.header.seq);
+                let (targets, gas) = targets_of(&cmd);
+                if targets.valve_index != self.index {
+                    return Err(ServiceError::Misrouted {
+                        valve: self.name.clone(),
+                        got: targets.valve_index,
+                    });
+                }
+                if !cmd.flies() {
+                    continue;
+                }
+                if self.gas.is_none() {
+                    self.gas = gas;
+                }
+                self.received_any = true;
+                self.queue.push_back(targets);
+            }
+            let Some(c) = ports.crank.try_recv()? else {
+                break;
+            };
+            n += 1;
+            self.crank_seq.observe(c.header.seq);
+            self.crank = Some((c, Instant::now()));
+            if let Some(grant) = c.grant_s() {
+                self.pending_grant = Some(grant);
+            }
+            if c.is_stop() {
+                self.stop = true;
+                // The stop is the last message: take the commands sent before it.
+                while let Some(cmd) = ports.commands.try_recv()? {
+                    n += 1;
+                    self.last_command_seq = cmd.header.seq;
+                    self.command_seq.observe(cmd.header.seq);
+                    let (targets, gas) = targets_of(&cmd);
+                    if cmd.flies() && targets.valve_index == self.index {
+                        if self.gas.is_none() {
+                            self.gas = gas;
+                        }
+                        self.received_any = true;
+                        self.queue.push_back(targets);
+                    }
+                }
+                break;
+            }
+        }
+        if n > 0 {
+            self.last_heard = Instant::now();
+        }
+        self.summary.gaps = self.crank_seq.lost()
+            + self.crank_seq.reordered()
+            + self.command_seq.lost()
+            + self.command_seq.reordered();
+        Ok(n)
+    }
+
+    fn report<T: Transport>(
+        &mut self,
+        ports: &mut Ports<T>,
+        record: &EventRecord,
+    ) -> Result<(), ServiceError> {
+        ports.events.send(event_message(record))?;
+        self.summary.transitions += 1;
+        Ok(())
+    }
+
+    fn ack<T: Transport>(
+        &mut self,
+        ports: &mut Ports<T>,
+        until_s: f64,
+    ) -> Result<(), ServiceError> {
+        ports.acks.send(EpochAck {
+            ack_until_s: until_s,
+            last_event_seq: ports.events.last_seq(),
+            valve_index: self.index as u32,
+            ..EpochAck::default()
+        })?;
+        Ok(())
+    }
+
+    fn heartbeat<T: Transport>(&mut self, ports: &mut Ports<T>, options: &ValveOptions, now: bool) {
+        let due = self
+            .last_heartbeat
+            .is_none_or(|t| t.elapsed() >= options.heartbeat);
+        if !(now || due) {
+            return;
+        }
+        self.last_heartbeat = Some(Instant::now());
+        let mut h = Health {
+            heartbeat_s: self.engine_now().unwrap_or(0.0),
+            missed_deadlines: self.summary.missed_deadlines,
+            gaps_seen: self.summary.gaps,
+            last_seq_seen: self.last_command_seq,
+            process_id: std::process::id(),
+            valve_index: self.index as u32,
+            ..Health::default()
+        };
+        h.set_state(self.health_state);
+        // Telemetry: a heartbeat nobody reads is dropped, which is no error.
+        let _ = ports.health.send(h);
+    }
+}

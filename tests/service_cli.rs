@@ -1,0 +1,261 @@
+//! The multi-process service as a user runs it: `camless up` spawning the scheduler and one
+//! iceoryx2 process per valve. Real processes, real shared memory, a unique bus prefix per test
+//! so tests in parallel never meet.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+use common::*;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A bus prefix no other test or run uses.
+fn prefix(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("cmlt{}{tag}{nanos}_", std::process::id())
+}
+
+/// Files of `prefix` left in /dev/shm or /tmp/iceoryx2 (recursively).
+fn leftovers(prefix: &str) -> Vec<String> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if e.file_name().to_string_lossy().contains(prefix) {
+                out.push(p.display().to_string());
+            }
+            if p.is_dir() {
+                walk(&p, prefix, out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
+/// `camless up ARGS`, its stderr lines delivered on a channel (read on a thread, so the child
+/// never blocks on a full pipe).
+fn spawn_up(args: &[&str]) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_camless"))
+        .arg("up")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    (child, rx)
+}
+
+/// The stderr lines up to the scheduler's "valves ready" (every valve has designed its
+/// controller and announced itself: the run is under way).
+fn until_ready(rx: &std::sync::mpsc::Receiver<String>) -> Vec<String> {
+    let mut log = Vec::new();
+    let since = Instant::now();
+    while !log.iter().any(|l: &String| l.contains("valves ready")) {
+        assert!(since.elapsed() < Duration::from_secs(90), "{log:?}");
+        if let Ok(line) = rx.recv_timeout(Duration::from_millis(100)) {
+            log.push(line);
+        }
+    }
+    log
+}
+
+#[test]
+fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let up_csv = dir.path().join("up.csv");
+    let sim_csv = dir.path().join("sim.csv");
+    let p = prefix("eq");
+    let out = ok(&[
+        "up",
+        "--clock",
+        "virtual",
+        "--cycles",
+        "4",
+        "--seed",
+        "9",
+        "--prefix",
+        &p,
+        "--json",
+        "--events",
+        up_csv.to_str().unwrap(),
+    ]);
+    let report = json(&out);
+    has_keys(
+        &report,
+        &[
+            "valves",
+            "total",
+            "missing",
+            "lost_messages",
+            "real_time_factor",
+        ],
+    );
+    assert_eq!(report["missing"], 0, "{out}");
+    assert_eq!(report["lost_messages"], 0, "{out}");
+    assert_eq!(report["valves"].as_array().unwrap().len(), 16);
+    ok(&[
+        "sim",
+        "--rpm",
+        "1500",
+        "--load",
+        "0.6",
+        "--cycles",
+        "4",
+        "--seed",
+        "9",
+        "--events",
+        sim_csv.to_str().unwrap(),
+    ]);
+    let a = std::fs::read_to_string(&up_csv).unwrap();
+    let b = std::fs::read_to_string(&sim_csv).unwrap();
+    assert_eq!(a.lines().count(), 1 + 16 * 4 * 2);
+    assert!(
+        a == b,
+        "the service's transitions differ from the simulation's"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// The pids of the valve processes of a run (children of `launcher` whose command line names
+/// `valve`).
+fn valve_pid(launcher: u32, valve: &str) -> Option<i32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        // Field 4 is the parent pid; the command name in field 2 may contain spaces.
+        let ppid = stat
+            .rsplit(')')
+            .next()
+            .and_then(|rest| rest.split_whitespace().nth(1))
+            .and_then(|s| s.parse::<u32>().ok());
+        if ppid != Some(launcher) {
+            continue;
+        }
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.iter().any(|a| a == "valve-controller") && args.iter().any(|a| a == valve) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn a_killed_valve_process_is_restarted_and_its_missing_events_are_reported() {
+    let p = prefix("kill");
+    let (mut child, rx) = spawn_up(&[
+        "--clock",
+        "virtual",
+        "--cycles",
+        "600",
+        "--prefix",
+        &p,
+        "--ack-timeout-ms",
+        "1000",
+        "--json",
+    ]);
+    let launcher = child.id();
+    // Under way, then one valve process killed outright.
+    let mut log = until_ready(&rx);
+    std::thread::sleep(Duration::from_secs(1));
+    let victim = valve_pid(launcher, "c2.ex1").expect("the valve process of c2.ex1");
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill"
+    );
+    kill_hard(victim);
+    let output = child.wait_with_output().unwrap();
+    log.extend(rx.try_iter());
+    let log = log.join("\n");
+    assert!(output.status.success(), "{log}");
+    assert!(log.contains("c2.ex1") && log.contains("died"), "{log}");
+    assert!(log.contains("restarted"), "{log}");
+    let report = json(&String::from_utf8_lossy(&output.stdout));
+    assert_eq!(report["restarts"], 1, "{report}");
+    let valves = report["valves"].as_array().unwrap();
+    for v in valves {
+        if v["valve"] == "c2.ex1" {
+            assert_eq!(v["processes"], 2, "{v}");
+            let missing = v["missing"].as_u64().unwrap();
+            assert!(missing > 0, "the outage left no missing events: {v}");
+            // The restarted valve flew again after its start-up.
+            assert!(v["reported"].as_u64().unwrap() > 0, "{v}");
+        } else {
+            assert_eq!(v["missing"], 0, "{v}");
+        }
+    }
+    assert_eq!(report["lost_messages"], 0, "{report}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+fn kill_hard(pid: i32) {
+    let status = Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
+    let p = prefix("term");
+    let (mut child, rx) = spawn_up(&["--prefix", &p, "--json"]);
+    // Under way, then two seconds of engine.
+    let mut log = until_ready(&rx);
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(child.try_wait().unwrap().is_none(), "up ended by itself");
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let since = Instant::now();
+    let output = child.wait_with_output().unwrap();
+    assert!(since.elapsed() < Duration::from_secs(20));
+    log.extend(rx.try_iter());
+    let log = log.join("\n");
+    assert!(output.status.success(), "{log}");
+    assert!(log.contains("stopping"), "{log}");
+    let report = json(&String::from_utf8_lossy(&output.stdout));
+    assert_eq!(report["clock"], "real");
+    assert!(
+        report["total"]["transitions"].as_u64().unwrap() > 0,
+        "{report}"
+    );
+    assert_eq!(report["lost_messages"], 0, "{report}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn bad_flags_are_refused_before_anything_starts() {
+    let err = fails(&["up", "--rpm", "99999"], 2);
+    assert!(err.contains("--rpm") && err.contains("99999"), "{err}");
+    let err = fails(&["up", "--prefix", "no/slash"], 2);
+    assert!(err.contains("prefix") && err.contains("no/slash"), "{err}");
+    let err = fails(&["up", "--clock", "virtual", "--duration", "3"], 2);
+    assert!(err.contains("--duration"), "{err}");
+    let err = fails(&["valve-controller", "--valve", "c9.in9"], 2);
+    assert!(err.contains("--valve") && err.contains("c9.in9"), "{err}");
+}
