@@ -12,7 +12,8 @@ use crate::usage;
 use crate::valve::print_json;
 use anyhow::Context;
 use camless_bus::{
-    cleanup_stale, leftover_files, remove_domain, BusConfig, EngineId, Iox2Transport, WaitMode,
+    cleanup_stale, leftover_files, quiet_iceoryx2_logs, remove_domain, BusConfig, EngineId,
+    Iox2Transport, WaitMode,
 };
 use camless_enginesim::SimOptions;
 use camless_service::{
@@ -91,6 +92,11 @@ pub struct RunArgs {
     /// [ms].
     #[arg(long, value_name = "MS", default_value_t = 5000)]
     ack_timeout_ms: u64,
+    /// Real time: a valve computes a transition (one batch over its window) once the wall clock
+    /// is this close to its command instant [ms]; it misses its deadline if the batch begins
+    /// more than 1 ms after the instant.
+    #[arg(long, value_name = "MS", default_value_t = 5.0)]
+    lead_ms: f64,
 }
 
 /// Most cycles of one run.
@@ -146,10 +152,12 @@ impl RunArgs {
             .into(),
         );
         push("--ack-timeout-ms", self.ack_timeout_ms.to_string());
+        push("--lead-ms", self.lead_ms.to_string());
         a
     }
 
     fn bus(&self) -> anyhow::Result<BusConfig> {
+        quiet_iceoryx2_logs();
         let config = BusConfig {
             prefix: self.prefix.clone(),
             wait_mode: match self.wait {
@@ -201,6 +209,9 @@ impl RunArgs {
             if clock == Clock::Virtual {
                 usage!("--duration is for --clock real; a virtual-time run is given --cycles");
             }
+        }
+        if !(self.lead_ms.is_finite() && (0.0..=100.0).contains(&self.lead_ms)) {
+            usage!("--lead-ms must be in 0..=100 ms, got {}", self.lead_ms);
         }
         let engine_id = match EngineId::new(&self.engine_id) {
             Ok(id) => id,
@@ -343,6 +354,7 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
     let transport = Iox2Transport::new(&bus, &name).with_context(|| format!("{name}: the bus"))?;
     let options = ValveOptions {
         restarted: args.restarted,
+        lead: Duration::from_secs_f64(args.run.lead_ms * 1e-3),
         ..ValveOptions::default()
     };
     run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;

@@ -116,3 +116,10 @@ pub use transport::{
     Transport, WaitError, WaitMode, Wake, MAX_PREFIX_LEN,
 };
 pub use wire::{check_header, Header, HeaderError, Message, MessageKind, MAGIC, WIRE_VERSION};
+
+/// Sets iceoryx2's own log level to errors only, unless `IOX2_LOG_LEVEL` says otherwise: its
+/// warnings (no config file loaded, the defaults used) are expected here and would clutter every
+/// process's output.
+pub fn quiet_iceoryx2_logs() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}

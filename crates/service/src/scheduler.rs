@@ -126,6 +126,8 @@ struct Valve<T: Transport> {
     announced: bool,
     pids: Vec<u32>,
     commanded: u64,
+    /// Open angles of the events sent [deg] (a real-time stop cancels the later ones).
+    sent_open_deg: Vec<f64>,
     down_epochs: u64,
     missed_deadlines: u64,
     valve_gaps: u64,
@@ -166,6 +168,7 @@ pub fn run_scheduler<T: Transport>(
             announced: false,
             pids: Vec::new(),
             commanded: 0,
+            sent_open_deg: Vec::new(),
             down_epochs: 0,
             missed_deadlines: 0,
             valve_gaps: 0,
@@ -290,9 +293,16 @@ pub fn run_scheduler<T: Transport>(
                 drain(&mut valves, &names, f64::NEG_INFINITY)?;
             }
             let now_s = wall.elapsed().as_secs_f64();
+            // Events the stop cancels (not yet begun) are not commanded after all: the valves
+            // drop them by the same rule.
+            let stop_deg = crank.angle_at(now_s);
+            for v in valves.iter_mut() {
+                let cancelled = v.sent_open_deg.iter().filter(|&&d| d > stop_deg).count();
+                v.commanded -= 2 * cancelled as u64;
+            }
             crank_tx.send(CrankState {
                 time_s: now_s,
-                angle_deg: crank.angle_at(now_s),
+                angle_deg: stop_deg,
                 rpm: spec.op.rpm,
                 flags: CrankState::STOP,
                 ..CrankState::default()
@@ -342,6 +352,7 @@ pub fn run_scheduler<T: Transport>(
 /// and the transitions count as commanded (and so as missing, unless they arrive).
 fn send_command<T: Transport>(valve: &mut Valve<T>, cmd: &camless_engine::ValveCommand) {
     valve.commanded += 2;
+    valve.sent_open_deg.push(cmd.open_deg);
     if valve.commands.send(command_message(cmd)).is_err() {
         valve.up = false;
     }

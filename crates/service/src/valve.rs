@@ -31,8 +31,12 @@ pub struct ValveOptions {
     pub restarted: bool,
     /// Heartbeat period.
     pub heartbeat: Duration,
-    /// Real time: a transition computed later than this after its command instant counts as a
-    /// missed deadline.
+    /// Real time: a transition is computed (as one batch: the simulated plant and the
+    /// controller over its whole window) once the wall clock is this close to its command
+    /// instant, so waking up a little late costs nothing.
+    pub lead: Duration,
+    /// Real time: a transition whose batch begins later than this after its command instant
+    /// counts as a missed deadline (the valve has fallen behind the engine).
     pub deadline: Duration,
     /// With no message from the scheduler for this long the valve stops (an orphan).
     pub orphan_timeout: Duration,
@@ -43,6 +47,7 @@ impl Default for ValveOptions {
         Self {
             restarted: false,
             heartbeat: Duration::from_secs(1),
+            lead: Duration::from_millis(5),
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
         }
@@ -84,8 +89,15 @@ struct State {
     queue: VecDeque<EventTargets>,
     gas: Option<Blowdown>,
     received_any: bool,
-    /// Latest crank state and when it arrived (real time aligns its engine clock on it).
+    /// Latest crank state and when it arrived.
     crank: Option<(CrankState, Instant)>,
+    /// Real time: engine time = time since `origin` minus this offset, the least of (arrival
+    /// minus engine time) over every crank state received: the least delayed message gives
+    /// the truest offset, so a message drained late (the valve was busy) cannot set the
+    /// valve's clock back and make it look late afterwards.
+    origin: Instant,
+    clock_offset_s: Option<f64>,
+    virtual_time: bool,
     /// The latest virtual-time grant not yet acknowledged.
     pending_grant: Option<f64>,
     stop: bool,
@@ -133,6 +145,9 @@ pub fn run_valve<T: Transport>(
         gas: None,
         received_any: false,
         crank: None,
+        origin: Instant::now(),
+        clock_offset_s: None,
+        virtual_time: spec.clock == Clock::Virtual,
         pending_grant: None,
         stop: false,
         last_heard: Instant::now(),
@@ -240,6 +255,23 @@ pub fn run_valve<T: Transport>(
             }
             Clock::Real => {
                 if st.stop {
+                    // The events the stop leaves: those that began before it are finished (the
+                    // plant is simulated, so this takes no wall time to speak of); the others
+                    // are cancelled, which the scheduler counts the same way.
+                    let stop_deg = st.crank.map_or(f64::NEG_INFINITY, |(c, _)| c.angle_deg);
+                    while let Some(ev) = st.queue.pop_front() {
+                        if ev.open_deg > stop_deg {
+                            continue;
+                        }
+                        let next = st.queue.front().filter(|n| n.open_deg <= stop_deg).copied();
+                        if !opened {
+                            let record = runner.open(&ev);
+                            st.report(&mut ports, &record)?;
+                        }
+                        opened = false;
+                        let record = runner.close(&ev, next.as_ref());
+                        st.report(&mut ports, &record)?;
+                    }
                     break;
                 }
                 let now = st.engine_now();
@@ -250,8 +282,9 @@ pub fn run_valve<T: Transport>(
                         runner.open_command_s(e)
                     }
                 });
+                let lead = options.lead.as_secs_f64();
                 match (due, now) {
-                    (Some(due), Some(now)) if now >= due => {
+                    (Some(due), Some(now)) if now >= due - lead => {
                         if now - due > options.deadline.as_secs_f64() {
                             st.summary.missed_deadlines += 1;
                         }
@@ -270,7 +303,9 @@ pub fn run_valve<T: Transport>(
                     }
                     _ => {
                         let wait = match (due, now) {
-                            (Some(due), Some(now)) => Some(Duration::from_secs_f64(due - now)),
+                            (Some(due), Some(now)) => {
+                                Some(Duration::from_secs_f64((due - lead - now).max(0.0)))
+                            }
                             _ => None,
                         };
                         if !st.poll(transport, &mut ports, options, wait)? {
@@ -314,8 +349,8 @@ fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, Servic
 impl State {
     /// Engine time now, from the last crank state and the time since it arrived.
     fn engine_now(&self) -> Option<f64> {
-        self.crank
-            .map(|(c, at)| c.time_s + at.elapsed().as_secs_f64())
+        self.clock_offset_s
+            .map(|offset| self.origin.elapsed().as_secs_f64() - offset)
     }
 
     /// Waits for messages (at most `wait`, and never past the next heartbeat), drains them and
@@ -372,7 +407,10 @@ impl State {
             };
             n += 1;
             self.crank_seq.observe(c.header.seq);
-            self.crank = Some((c, Instant::now()));
+            let now = Instant::now();
+            let offset = now.duration_since(self.origin).as_secs_f64() - c.time_s;
+            self.clock_offset_s = Some(self.clock_offset_s.map_or(offset, |o| o.min(offset)));
+            self.crank = Some((c, now));
             if let Some(grant) = c.grant_s() {
                 self.pending_grant = Some(grant);
             }
@@ -438,7 +476,13 @@ impl State {
         }
         self.last_heartbeat = Some(Instant::now());
         let mut h = Health {
-            heartbeat_s: self.engine_now().unwrap_or(0.0),
+            // Engine time: the last epoch's start in virtual time, the wall-clock estimate in
+            // real time.
+            heartbeat_s: if self.virtual_time {
+                self.crank.map_or(0.0, |(c, _)| c.time_s)
+            } else {
+                self.engine_now().unwrap_or(0.0)
+            },
             missed_deadlines: self.summary.missed_deadlines,
             gaps_seen: self.summary.gaps,
             last_seq_seen: self.last_command_seq,
