@@ -97,6 +97,10 @@ pub struct RunArgs {
     /// more than 1 ms after the instant.
     #[arg(long, value_name = "MS", default_value_t = 5.0)]
     lead_ms: f64,
+    /// Every valve publishes each transition's loop (measured position, estimated velocity,
+    /// driven coil's current and voltage) as trace batches on camless/<ID>/valve/<valve>/trace.
+    #[arg(long)]
+    trace: bool,
 }
 
 /// Most cycles of one run.
@@ -153,6 +157,9 @@ impl RunArgs {
         );
         push("--ack-timeout-ms", self.ack_timeout_ms.to_string());
         push("--lead-ms", self.lead_ms.to_string());
+        if self.trace {
+            a.push("--trace".to_string());
+        }
         a
     }
 
@@ -355,6 +362,7 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
     let options = ValveOptions {
         restarted: args.restarted,
         lead: Duration::from_secs_f64(args.run.lead_ms * 1e-3),
+        trace: args.run.trace,
         ..ValveOptions::default()
     };
     run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;

@@ -11,7 +11,7 @@ use camless_engine::{Blowdown, Crank, EventAction, ValveCommand, ValveKind, Valv
 use camless_physics::{Contact, Seat};
 use camless_testbench::{
     ControllerChoice, GasForce, RunError, Scenario, Session, Testbench, TransitionOutcome,
-    DEFAULT_METHOD,
+    TransitionTrace, DEFAULT_METHOD,
 };
 
 use crate::{EventKind, EventRecord, LearnedTiming, Snapshot};
@@ -116,6 +116,8 @@ pub struct ValveRunner<'a> {
     open_transition_s: f64,
     close_release_s: f64,
     close_transition_s: f64,
+    /// The loop of the last transition, recorded when tracing is on.
+    trace: Option<TransitionTrace>,
 }
 
 impl<'a> ValveRunner<'a> {
@@ -143,7 +145,19 @@ impl<'a> ValveRunner<'a> {
             open_transition_s: d.transition_s,
             close_release_s: d.release_delay_s,
             close_transition_s: d.transition_s,
+            trace: None,
         })
+    }
+
+    /// Records every transition's loop from now on (or stops): [`ValveRunner::last_trace`].
+    /// Tracing changes no result.
+    pub fn set_tracing(&mut self, on: bool) {
+        self.trace = on.then(TransitionTrace::default);
+    }
+
+    /// The loop of the last transition flown, if tracing is on.
+    pub fn last_trace(&self) -> Option<&TransitionTrace> {
+        self.trace.as_ref()
     }
 
     /// The valve's session (plant, controller, clock).
@@ -277,7 +291,9 @@ impl<'a> ValveRunner<'a> {
             .as_ref()
             .filter(|(from_s, _)| requested_s + window_s + 1e-3 >= *from_s)
             .map(|_| self.session.clone());
-        let o = self.session.transition_at(requested_s, window_s);
+        let o = self
+            .session
+            .transition_at_traced(requested_s, window_s, self.trace.as_mut());
         if let (Some((_, list)), Some(session)) = (trace.as_mut(), snap) {
             list.push(Snapshot {
                 session,

@@ -22,4 +22,4 @@ mod valve;
 pub use error::ServiceError;
 pub use scheduler::{run_scheduler, SchedulerOptions, ServiceReport, ValveStatus};
 pub use spec::{Clock, RunSpec};
-pub use valve::{run_valve, ValveOptions, ValveSummary};
+pub use valve::{run_valve, ValveActuator, ValveOptions, ValveSummary};

@@ -10,13 +10,14 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use camless_bus::{
-    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, Transport,
-    ValveCommand, ValveEvent, Wake,
+    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, TraceBatch,
+    TraceSample as BusTraceSample, Transport, ValveCommand, ValveEvent, Wake,
 };
 use camless_engine::{Blowdown, OperatingPoint, Scheduler, ValveTiming};
 use camless_enginesim::{
     plain_world, valve_bench, valve_world, EventRecord, EventTargets, ValveRunner,
 };
+use camless_testbench::TransitionTrace;
 
 use crate::convert::{event_message, targets_of};
 use crate::spec::{Clock, RunSpec};
@@ -40,6 +41,9 @@ pub struct ValveOptions {
     pub deadline: Duration,
     /// With no message from the scheduler for this long the valve stops (an orphan).
     pub orphan_timeout: Duration,
+    /// Publish every transition's loop as trace batches (for dashboards and recorders; costs
+    /// some CPU per transition, changes no result).
+    pub trace: bool,
 }
 
 impl Default for ValveOptions {
@@ -50,6 +54,7 @@ impl Default for ValveOptions {
             lead: Duration::from_millis(5),
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
+            trace: false,
         }
     }
 }
@@ -80,6 +85,7 @@ struct Ports<T: Transport> {
     events: T::Tx<ValveEvent>,
     acks: T::Tx<EpochAck>,
     health: T::Tx<Health>,
+    trace: T::Tx<TraceBatch>,
 }
 
 /// Everything the loop keeps between wake-ups.
@@ -137,6 +143,7 @@ pub fn run_valve<T: Transport>(
         events: transport.sender(&Stream::event(e, vid))?,
         acks: transport.sender(&Stream::ack(e, vid))?,
         health: transport.sender(&Stream::health(e, vid))?,
+        trace: transport.sender(&Stream::trace(e, vid))?,
     };
     let mut st = State {
         index,
@@ -197,26 +204,97 @@ pub fn run_valve<T: Transport>(
         gas_at_open_n,
         spec.window_s(),
     )?;
+    runner.set_tracing(options.trace);
+    drive(transport, &mut ports, st, &mut runner, spec, options)
+}
+
+/// What a valve process drives: one valve's actuator under its controller, flying each
+/// transition when told and reporting what it measured. The simulation's [`ValveRunner`] (the
+/// actuator model with the testbench's sensors and the `ValveController`) is the one
+/// implementation today; a hardware driver would implement it over the real coils and
+/// sensors with the same controller, which sees only measurements and issues only coil
+/// voltages either way. The process loop below knows only this trait.
+pub trait ValveActuator {
+    /// The actuator's clock [s] (simulated time, or the hardware's).
+    fn time_s(&self) -> f64;
+    /// When the opening of `event` is to be commanded, from the running estimates [s].
+    fn open_command_s(&self, event: &EventTargets) -> f64;
+    /// When its closing is to be commanded [s].
+    fn close_command_s(&self, event: &EventTargets) -> f64;
+    /// The opening of `event`: commanded at its instant, measured over its window.
+    fn open(&mut self, event: &EventTargets) -> EventRecord;
+    /// Its closing; `next` bounds the measuring window.
+    fn close(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> EventRecord;
+    /// Holds the valve where it is until `t_s`.
+    fn hold_until(&mut self, t_s: f64);
+    /// From rest in the neutral position onto the closed seat, at `t_s`: the start-up time, or
+    /// `None` if it did not hold within `limit_s`.
+    fn restart_from_neutral(&mut self, t_s: f64, limit_s: f64) -> Option<f64>;
+    /// The loop of the last transition, when the actuator records it.
+    fn last_trace(&self) -> Option<&TransitionTrace> {
+        None
+    }
+    /// Opening then closing.
+    fn fly(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> [EventRecord; 2] {
+        let opening = self.open(event);
+        [opening, self.close(event, next)]
+    }
+}
+
+impl ValveActuator for ValveRunner<'_> {
+    fn time_s(&self) -> f64 {
+        self.session().plant_state().time_s
+    }
+    fn open_command_s(&self, event: &EventTargets) -> f64 {
+        ValveRunner::open_command_s(self, event)
+    }
+    fn close_command_s(&self, event: &EventTargets) -> f64 {
+        ValveRunner::close_command_s(self, event)
+    }
+    fn open(&mut self, event: &EventTargets) -> EventRecord {
+        ValveRunner::open(self, event)
+    }
+    fn close(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> EventRecord {
+        ValveRunner::close(self, event, next)
+    }
+    fn hold_until(&mut self, t_s: f64) {
+        ValveRunner::hold_until(self, t_s)
+    }
+    fn restart_from_neutral(&mut self, t_s: f64, limit_s: f64) -> Option<f64> {
+        ValveRunner::restart_from_neutral(self, t_s, limit_s)
+    }
+    fn last_trace(&self) -> Option<&TransitionTrace> {
+        ValveRunner::last_trace(self)
+    }
+}
+
+/// The process loop over any [`ValveActuator`]: virtual-time epochs or the wall clock.
+fn drive<T: Transport, A: ValveActuator>(
+    transport: &T,
+    ports: &mut Ports<T>,
+    mut st: State,
+    actuator: &mut A,
+    spec: &RunSpec,
+    options: &ValveOptions,
+) -> Result<ValveSummary, ServiceError> {
     let mut ready_s = 0.0;
     if options.restarted {
         let now = st.crank.map_or(0.0, |(c, _)| c.time_s);
-        st.summary.start_up_s = runner.restart_from_neutral(now, START_UP_LIMIT_S);
+        st.summary.start_up_s = actuator.restart_from_neutral(now, START_UP_LIMIT_S);
         if st.summary.start_up_s.is_none() {
             st.health_state = HealthState::Faulted;
         }
-        ready_s = runner.session().plant_state().time_s;
+        ready_s = actuator.time_s();
     }
     if st.health_state != HealthState::Faulted {
         st.health_state = HealthState::Holding;
     }
-    st.heartbeat(&mut ports, options, true);
+    st.heartbeat(ports, options, true);
 
     // Half an event done: the opening flown, the closing not yet (real time).
     let mut opened = false;
-    let end_s = runner
-        .session()
-        .plant_state()
-        .time_s
+    let end_s = actuator
+        .time_s()
         .max(spec.crank()?.time_at(720.0 * spec.op.cycles as f64));
     loop {
         // A restarted valve does not fly what was due before it held again.
@@ -224,7 +302,7 @@ pub fn run_valve<T: Transport>(
             && st
                 .queue
                 .front()
-                .is_some_and(|e| runner.open_command_s(e) < ready_s)
+                .is_some_and(|e| actuator.open_command_s(e) < ready_s)
         {
             st.queue.pop_front();
             st.summary.not_flown += 1;
@@ -236,20 +314,21 @@ pub fn run_valve<T: Transport>(
                     let Some(ev) = st.queue.pop_front() else {
                         break;
                     };
-                    let records = runner.fly(&ev, st.queue.front());
-                    for r in &records {
-                        st.report(&mut ports, r)?;
-                    }
+                    // The two halves of `fly`, each reported with its trace.
+                    let opening = actuator.open(&ev);
+                    st.report(ports, &opening, actuator.last_trace())?;
+                    let closing = actuator.close(&ev, st.queue.front());
+                    st.report(ports, &closing, actuator.last_trace())?;
                 }
                 if st.stop {
-                    runner.hold_until(end_s);
-                    st.ack(&mut ports, end_s)?;
+                    actuator.hold_until(end_s);
+                    st.ack(ports, end_s)?;
                     break;
                 }
                 if let Some(grant) = st.pending_grant.take() {
-                    st.ack(&mut ports, grant)?;
+                    st.ack(ports, grant)?;
                 }
-                if !st.poll(transport, &mut ports, options, None)? {
+                if !st.poll(transport, ports, options, None)? {
                     break;
                 }
             }
@@ -265,21 +344,21 @@ pub fn run_valve<T: Transport>(
                         }
                         let next = st.queue.front().filter(|n| n.open_deg <= stop_deg).copied();
                         if !opened {
-                            let record = runner.open(&ev);
-                            st.report(&mut ports, &record)?;
+                            let record = actuator.open(&ev);
+                            st.report(ports, &record, actuator.last_trace())?;
                         }
                         opened = false;
-                        let record = runner.close(&ev, next.as_ref());
-                        st.report(&mut ports, &record)?;
+                        let record = actuator.close(&ev, next.as_ref());
+                        st.report(ports, &record, actuator.last_trace())?;
                     }
                     break;
                 }
                 let now = st.engine_now();
                 let due = st.queue.front().map(|e| {
                     if opened {
-                        runner.close_command_s(e)
+                        actuator.close_command_s(e)
                     } else {
-                        runner.open_command_s(e)
+                        actuator.open_command_s(e)
                     }
                 });
                 let lead = options.lead.as_secs_f64();
@@ -293,12 +372,12 @@ pub fn run_valve<T: Transport>(
                         };
                         let record = if opened {
                             st.queue.pop_front();
-                            runner.close(&ev, st.queue.front())
+                            actuator.close(&ev, st.queue.front())
                         } else {
-                            runner.open(&ev)
+                            actuator.open(&ev)
                         };
                         opened = !opened;
-                        st.report(&mut ports, &record)?;
+                        st.report(ports, &record, actuator.last_trace())?;
                         st.health_state = HealthState::Running;
                     }
                     _ => {
@@ -308,7 +387,7 @@ pub fn run_valve<T: Transport>(
                             }
                             _ => None,
                         };
-                        if !st.poll(transport, &mut ports, options, wait)? {
+                        if !st.poll(transport, ports, options, wait)? {
                             break;
                         }
                     }
@@ -317,7 +396,7 @@ pub fn run_valve<T: Transport>(
         }
     }
     st.health_state = HealthState::Stopping;
-    st.heartbeat(&mut ports, options, true);
+    st.heartbeat(ports, options, true);
     Ok(st.summary)
 }
 
@@ -443,13 +522,46 @@ impl State {
         Ok(n)
     }
 
+    /// Sends a transition, then its trace (if recorded) in batches. The trace is telemetry: a
+    /// full receiver drops batches (counted by the sender), never the event.
     fn report<T: Transport>(
         &mut self,
         ports: &mut Ports<T>,
         record: &EventRecord,
+        trace: Option<&TransitionTrace>,
     ) -> Result<(), ServiceError> {
         ports.events.send(event_message(record))?;
         self.summary.transitions += 1;
+        let Some(trace) = trace else {
+            return Ok(());
+        };
+        let mut batch = TraceBatch {
+            cycle: record.cycle,
+            valve_index: self.index as u32,
+            ..TraceBatch::default()
+        };
+        for s in &trace.samples {
+            // The coil being driven: the one with the larger voltage (the holding coil at rest).
+            let (current_a, voltage_v) = if s.voltage_lower_v.abs() > s.voltage_upper_v.abs() {
+                (s.current_lower_a, s.voltage_lower_v)
+            } else {
+                (s.current_upper_a, s.voltage_upper_v)
+            };
+            batch.push(BusTraceSample {
+                t_s: s.time_s,
+                position_m: s.measured_position_m,
+                est_velocity_mps: s.estimate.map_or(0.0, |e| e.velocity_mps),
+                current_a,
+                voltage_v,
+            });
+            if batch.is_full() {
+                let _ = ports.trace.send(batch);
+                batch.clear();
+            }
+        }
+        if !batch.is_empty() {
+            let _ = ports.trace.send(batch);
+        }
         Ok(())
     }
 

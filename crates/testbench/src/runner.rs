@@ -481,6 +481,17 @@ impl<'a> Session<'a> {
     /// `command_s` (an engine's scheduler decides when), measured over `window_s` after the
     /// command. Nothing waits for a failed earlier transition: the valve is where it is.
     pub fn transition_at(&mut self, command_s: f64, window_s: f64) -> TransitionOutcome {
+        self.transition_at_traced(command_s, window_s, None)
+    }
+
+    /// [`Session::transition_at`], recording the loop into `trace` from 0.5 ms before the
+    /// command to the window end. The same result as without: a trace only observes.
+    pub fn transition_at_traced(
+        &mut self,
+        command_s: f64,
+        window_s: f64,
+        trace: Option<&mut TransitionTrace>,
+    ) -> TransitionOutcome {
         if let (Phase::Holding { seat }, Contact::Seated(s)) =
             (self.ctrl.phase(), self.plant.state.contact)
         {
@@ -488,7 +499,7 @@ impl<'a> Session<'a> {
                 self.seat = seat;
             }
         }
-        self.transition_commanded(command_s, window_s, None)
+        self.transition_commanded(command_s, window_s, trace)
     }
 
     fn transition_commanded(
