@@ -317,7 +317,7 @@ pub fn scheduler(source: &ParamSource, args: &SchedulerArgs) -> anyhow::Result<(
             let _ = write!(out, "\x1b[{}A", valves.len() + 3);
         }
         shown = true;
-        let _ = print_status(&mut out, valves, t_s);
+        let _ = print_status(&mut out, valves, t_s, false, terminal);
     };
     let report = run_scheduler(
         &transport,
@@ -333,7 +333,7 @@ pub fn scheduler(source: &ParamSource, args: &SchedulerArgs) -> anyhow::Result<(
         print_json(&report)?;
     } else {
         let mut out = std::io::stdout().lock();
-        print_status(&mut out, &report.valves, report.engine_s)?;
+        print_status(&mut out, &report.valves, report.engine_s, true, terminal)?;
         print_summary(&mut out, &report)?;
     }
     Ok(())
@@ -600,46 +600,67 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.digits$}"))
 }
 
-/// The per-valve status table.
-fn print_status(out: &mut impl Write, valves: &[ValveStatus], t_s: f64) -> std::io::Result<()> {
-    writeln!(out, "engine time {t_s:9.3} s\x1b[K")?;
-    writeln!(
-        out,
-        "{:<8} {:>9} {:>8} {:>7} {:>8} {:>8} {:>9} {:>5} {:>5} {:>6} {:>9}\x1b[K",
+/// The per-valve status table: `pending` during the run, `missing` at the end. On a terminal
+/// every line clears the rest of its row (the table is redrawn in place).
+fn print_status(
+    out: &mut impl Write,
+    valves: &[ValveStatus],
+    t_s: f64,
+    done: bool,
+    terminal: bool,
+) -> std::io::Result<()> {
+    let eol = if terminal { "\x1b[K" } else { "" };
+    let row = |cells: &[&str]| {
+        format!(
+            "{:<8} {:>9} {:>8} {:>7} {:>8} {:>8} {:>9} {:>5} {:>5} {:>6} {:>9}",
+            cells[0],
+            cells[1],
+            cells[2],
+            cells[3],
+            cells[4],
+            cells[5],
+            cells[6],
+            cells[7],
+            cells[8],
+            cells[9],
+            cells[10]
+        )
+    };
+    writeln!(out, "engine time {t_s:9.3} s{eol}")?;
+    let open = if done { "missing" } else { "pending" };
+    let head = [
         "valve",
         "state",
         "trans",
-        "missing",
+        open,
         "v mean",
         "v max",
         "|err|p99",
         "fail",
         "gaps",
         "procs",
-        "late-calc"
-    )?;
-    writeln!(
-        out,
-        "{:<8} {:>9} {:>8} {:>7} {:>8} {:>8} {:>9} {:>5} {:>5} {:>6} {:>9}\x1b[K",
-        "", "", "", "", "[m/s]", "[m/s]", "[deg]", "", "", "", ""
-    )?;
+        "late-calc",
+    ];
+    writeln!(out, "{}{eol}", row(&head))?;
+    let units = ["", "", "", "", "[m/s]", "[m/s]", "[deg]", "", "", "", ""];
+    writeln!(out, "{}{eol}", row(&units))?;
     for v in valves {
         let f = &v.figures;
-        writeln!(
-            out,
-            "{:<8} {:>9} {:>8} {:>7} {:>8} {:>8} {:>9} {:>5} {:>5} {:>6} {:>9}\x1b[K",
-            v.valve,
-            v.state,
-            v.reported,
-            v.missing,
+        let cells = [
+            v.valve.clone(),
+            v.state.clone(),
+            v.reported.to_string(),
+            if done { v.missing } else { v.pending }.to_string(),
             opt(f.contact_velocity_mean_mps, 4),
             opt(f.contact_velocity_max_mps, 4),
             opt(f.timing_error_p99_deg, 3),
-            f.failures,
-            v.event_gaps + v.valve_gaps,
-            v.processes,
-            v.missed_deadlines
-        )?;
+            f.failures.to_string(),
+            (v.event_gaps + v.valve_gaps).to_string(),
+            v.processes.to_string(),
+            v.missed_deadlines.to_string(),
+        ];
+        let refs: Vec<&str> = cells.iter().map(String::as_str).collect();
+        writeln!(out, "{}{eol}", row(&refs))?;
     }
     out.flush()
 }

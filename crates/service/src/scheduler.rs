@@ -68,6 +68,8 @@ pub struct ValveStatus {
     pub reported: u64,
     /// Commanded transitions that never arrived (the valve was down, or did not fly them).
     pub missing: u64,
+    /// During the run: commanded transitions not reported yet (0 in the final report).
+    pub pending: u64,
     /// Valve processes seen (1, plus one per restart).
     pub processes: u64,
     /// Epochs the valve was waited for in vain (virtual time).
@@ -205,7 +207,7 @@ pub fn run_scheduler<T: Transport>(
     }
 
     // Everyone is there: say so (engine time 0).
-    status(&statuses(&valves, &[]), 0.0);
+    status(&statuses(&valves, &[], false), 0.0);
     let mut scheduler = Scheduler::new(spec.engine.clone(), ValveTiming::default())?;
     let point = OperatingPoint {
         rpm: spec.op.rpm,
@@ -242,7 +244,7 @@ pub fn run_scheduler<T: Transport>(
                 }
                 if last_status.elapsed() >= options.status_period {
                     last_status = Instant::now();
-                    status(&statuses(&valves, &[]), grant);
+                    status(&statuses(&valves, &[], false), grant);
                 }
             }
             let end = crank.time_at(CYCLE_DEG * planned as f64);
@@ -284,7 +286,7 @@ pub fn run_scheduler<T: Transport>(
                 }
                 if last_status.elapsed() >= options.status_period {
                     last_status = Instant::now();
-                    status(&statuses(&valves, &[]), now_s);
+                    status(&statuses(&valves, &[], false), now_s);
                 }
                 if transport.wait(options.crank_period)? == Wake::Terminate {
                     stopped_early = true;
@@ -322,7 +324,7 @@ pub fn run_scheduler<T: Transport>(
     let counts: Vec<ValveCounts> = (0..valves.len())
         .map(|k| diagnostics.per_valve.get(k).copied().unwrap_or_default())
         .collect();
-    let list = statuses(&valves, &counts);
+    let list = statuses(&valves, &counts, true);
     let events: Vec<EventRecord> = valves.iter().flat_map(|v| v.records.clone()).collect();
     let all: Vec<&EventRecord> = events.iter().collect();
     Ok(ServiceReport {
@@ -443,7 +445,13 @@ fn drain<T: Transport>(
     Ok(())
 }
 
-fn statuses<T: Transport>(valves: &[Valve<T>], counts: &[ValveCounts]) -> Vec<ValveStatus> {
+/// The valves' status; before the end (`done` false) what has not arrived yet is `pending`,
+/// at the end it is `missing`.
+fn statuses<T: Transport>(
+    valves: &[Valve<T>],
+    counts: &[ValveCounts],
+    done: bool,
+) -> Vec<ValveStatus> {
     valves
         .iter()
         .enumerate()
@@ -456,7 +464,16 @@ fn statuses<T: Transport>(valves: &[Valve<T>], counts: &[ValveCounts]) -> Vec<Va
                 kind: v.kind,
                 commanded: v.commanded,
                 reported,
-                missing: v.commanded.saturating_sub(reported),
+                missing: if done {
+                    v.commanded.saturating_sub(reported)
+                } else {
+                    0
+                },
+                pending: if done {
+                    0
+                } else {
+                    v.commanded.saturating_sub(reported)
+                },
                 processes: v.pids.len() as u64,
                 down_epochs: v.down_epochs,
                 event_gaps: v.earlier_event_gaps + v.event_seq.lost() + v.event_seq.reordered(),
