@@ -7,9 +7,9 @@
 //! within [`SchedulerOptions::ack_timeout`] is taken as down (its process died) and no longer
 //! waited for until it announces itself again (a restarted process).
 //!
-//! Real time: the engine turns with the wall clock; commands go out
-//! [`SchedulerOptions::lookahead_cycles`] cycles ahead, the crank every
-//! [`SchedulerOptions::crank_period`].
+//! Real time: the engine turns with the wall clock; commands go out at least
+//! [`SchedulerOptions::lookahead_cycles`] cycles and [`SchedulerOptions::lookahead`] ahead, the
+//! crank every [`SchedulerOptions::crank_period`].
 
 use std::time::{Duration, Instant};
 
@@ -37,8 +37,11 @@ pub struct SchedulerOptions {
     pub duration: Option<Duration>,
     /// Real time: period of the crank state.
     pub crank_period: Duration,
-    /// Real time: cycles the commands go out ahead of their cycle.
+    /// Real time: cycles the commands go out ahead of their cycle, at least.
     pub lookahead_cycles: u64,
+    /// Real time: and at least this long ahead (two crank periods and more), so a scheduler
+    /// that sleeps a crank period between messages is never late with a command.
+    pub lookahead: Duration,
     /// Period of the status callback.
     pub status_period: Duration,
 }
@@ -49,8 +52,9 @@ impl Default for SchedulerOptions {
             ready_timeout: Duration::from_secs(60),
             ack_timeout: Duration::from_secs(5),
             duration: None,
-            crank_period: Duration::from_millis(10),
+            crank_period: Duration::from_millis(50),
             lookahead_cycles: 2,
+            lookahead: Duration::from_millis(150),
             status_period: Duration::from_secs(1),
         }
     }
@@ -257,6 +261,10 @@ pub fn run_scheduler<T: Transport>(
         }
         Clock::Real => {
             let mut last_crank: Option<Instant> = None;
+            let cycle_s = crank.time_at(CYCLE_DEG);
+            let lookahead_cycles = options
+                .lookahead_cycles
+                .max((options.lookahead.as_secs_f64() / cycle_s).ceil() as u64);
             loop {
                 let now_s = wall.elapsed().as_secs_f64();
                 let angle = crank.angle_at(now_s);
@@ -267,7 +275,7 @@ pub fn run_scheduler<T: Transport>(
                 if done || timed_out {
                     break;
                 }
-                while planned < spec.op.cycles && planned <= cycle_now + options.lookahead_cycles {
+                while planned < spec.op.cycles && planned <= cycle_now + lookahead_cycles {
                     let plan = scheduler.plan_cycle(planned, point)?;
                     for cmd in &plan.commands {
                         send_command(&mut valves[cmd.valve_index], cmd);

@@ -51,7 +51,7 @@ impl Default for ValveOptions {
         Self {
             restarted: false,
             heartbeat: Duration::from_secs(1),
-            lead: Duration::from_millis(5),
+            lead: Duration::from_millis(15),
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
             trace: false,
