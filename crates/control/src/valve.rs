@@ -569,9 +569,21 @@ impl ValveController {
     /// Asks for a transition to the other seat, released at the first sample at or after
     /// `at_s`. Accepted while holding or landing (a release due during the landing phase ends
     /// it early: at high engine speed the next edge can follow a touch within the landing
-    /// time); ignored in flight, release, start-up and recovery.
+    /// time), and while recovering onto the open (lower) seat, where it turns the recovery into
+    /// a start-up pull onto the closed seat (an engine valve that failed to open is closed
+    /// again at its closing, never left open); ignored in flight, release, start-up and
+    /// recovery onto the closed seat.
     pub fn request_transition(&mut self, at_s: f64) {
-        if matches!(self.phase, Phase::Holding { .. } | Phase::Landing { .. }) {
+        let accepted = matches!(
+            self.phase,
+            Phase::Holding { .. }
+                | Phase::Landing { .. }
+                | Phase::Recovering {
+                    to: Seat::Lower,
+                    ..
+                }
+        );
+        if accepted {
             self.pending_release_s = Some(at_s);
         }
     }
@@ -816,6 +828,14 @@ impl ValveController {
                 }
             }
             Phase::Recovering { to, since_s } => {
+                let redirect = to == Seat::Lower
+                    && self
+                        .pending_release_s
+                        .is_some_and(|at| m.time_s + 1e-12 >= at);
+                if redirect {
+                    self.start_up(m.time_s, m.position_m);
+                    return self.control(m);
+                }
                 let gap = z0 - to.direction() * m.position_m;
                 if gap < self.config.landing_window_m && m.time_s - since_s > 2e-3 {
                     self.finish(to, m.time_s);

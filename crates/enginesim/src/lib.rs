@@ -22,13 +22,15 @@ use camless_engine::{
     Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
     ScheduleError, Scheduler, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
 };
+use camless_physics::Seat;
 use camless_testbench::{ControllerChoice, Failures, RunError, Scenario, Session, Stat, Testbench};
 use rayon::prelude::*;
 use serde::Serialize;
 
 mod valve;
 pub use valve::{
-    plain_world, valve_bench, valve_world, EventTargets, ValveRunner, ESTIMATE_GAIN, MIN_WINDOW_S,
+    plain_world, valve_bench, valve_world, EventTargets, ValveRunner, BLOWDOWN_PLAN_MARGIN,
+    ESTIMATE_GAIN, MIN_WINDOW_S,
 };
 
 /// Most cycles one simulation runs.
@@ -566,9 +568,9 @@ const TRANSITION_LEAD_S: f64 = 0.5e-3;
 /// command, after its last one), to sample the lift on without touching the real run.
 struct Snapshot<'a> {
     session: Session<'a>,
-    /// `(requested command time, actual command time, window)` [s] of the transition flown
-    /// from here; `None` for the last snapshot (the valve only holds after it).
-    command: Option<(f64, f64, f64)>,
+    /// `(target seat, requested command time, actual command time, window)` [s] of the
+    /// transition flown from here; `None` for the last snapshot (the valve only holds after it).
+    command: Option<(Seat, f64, f64, f64)>,
 }
 
 /// Lift of the valve [m]: half travel minus the armature position (0 on the upper seat).
@@ -589,7 +591,7 @@ fn sample_lift(snapshots: &[Snapshot<'_>], from_s: f64, to_s: f64, step_s: f64) 
     for i in 0..=n {
         let t = from_s + i as f64 * step_s;
         // The segment holding t: the first whose transition window ends at or after t.
-        while let Some((_, cmd, w)) = snapshots.get(seg).and_then(|s| s.command) {
+        while let Some((_, _, cmd, w)) = snapshots.get(seg).and_then(|s| s.command) {
             if t <= cmd + w || seg + 1 == snapshots.len() {
                 break;
             }
@@ -601,14 +603,14 @@ fn sample_lift(snapshots: &[Snapshot<'_>], from_s: f64, to_s: f64, step_s: f64) 
             break;
         };
         match snap.command {
-            Some((requested, cmd, _)) if t > cmd => {
+            Some((target, requested, cmd, _)) if t > cmd => {
                 let lead = lead.get_or_insert_with(|| {
                     let mut s = snap.session.clone();
                     s.hold_until(cmd - TRANSITION_LEAD_S);
                     s
                 });
                 let mut s = lead.clone();
-                let _ = s.transition_at(requested, t - cmd);
+                let _ = s.transition_to(target, requested, t - cmd, None);
                 out.push((t, lift_of(&s)));
             }
             _ => {

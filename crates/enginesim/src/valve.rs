@@ -20,6 +20,13 @@ use crate::{EventKind, EventRecord, LearnedTiming, Snapshot};
 const GAS_PROFILE_POINTS: usize = 33;
 /// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
 const BELIEF_PROFILE_POINTS: usize = 8;
+/// The controller plans for this much more blowdown than the scheduler's model gives. A flight
+/// short of energy stalls off the seat and loses the whole opening, one with energy to spare
+/// only lands harder; over 20 runs of the paper scenario against the 185 N blowdown of the I4
+/// at 1500 rpm and load 0.6 (`camless valve transition --controller lq` with the profile as
+/// `gas` and the scaled one as `model_gas`), 1.0 left 10 openings without a catch, 1.1 none
+/// (11 late, 1 bounce) and 1.2 none with 8 bounces.
+pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.1;
 /// Weight of a new measurement in a valve's running timing estimates.
 pub const ESTIMATE_GAIN: f64 = 0.5;
 /// Shortest measuring window of a transition [s] (when commands crowd each other).
@@ -67,18 +74,25 @@ pub fn plain_world(scenario: &Scenario, seed: u64) -> Scenario {
 
 /// The world of one valve: `plain` (from [`plain_world`]), and for an exhaust valve the
 /// blowdown it opens against, handed both to the plant (as a lift profile) and to the
-/// controller, which plans its catching flux for it (with fewer points).
+/// controller, which plans its catching flux for it (with fewer points and
+/// [`BLOWDOWN_PLAN_MARGIN`]).
 pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) -> Scenario {
     let mut world = plain.clone();
     if let (ValveKind::Exhaust, Some(blowdown)) = (kind, gas) {
         let full_lift_m = 2.0 * plain.model.mechanical.half_travel_m;
         let transition_s = ValveTiming::default().transition_s;
-        let profile = |points| GasForce {
+        let profile = |points, scale: f64| GasForce {
             force_n: None,
-            profile: Some(blowdown.lift_profile(full_lift_m, transition_s, points)),
+            profile: Some(
+                blowdown
+                    .lift_profile(full_lift_m, transition_s, points)
+                    .into_iter()
+                    .map(|(lift_mm, force_n)| (lift_mm, scale * force_n))
+                    .collect(),
+            ),
         };
-        world.gas = profile(GAS_PROFILE_POINTS);
-        world.model_gas = profile(BELIEF_PROFILE_POINTS);
+        world.gas = profile(GAS_PROFILE_POINTS, 1.0);
+        world.model_gas = profile(BELIEF_PROFILE_POINTS, BLOWDOWN_PLAN_MARGIN);
     }
     world
 }
@@ -250,7 +264,7 @@ impl<'a> ValveRunner<'a> {
         let t_open = self.open_command_s(event);
         let t_close = self.close_command_s(event);
         let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
-        let o = self.transition(t_open, w, trace);
+        let o = self.transition(Seat::Lower, t_open, w, trace);
         learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
         self.record(event, EventKind::Open, &o, self.gas_at_open_n)
     }
@@ -267,7 +281,7 @@ impl<'a> ValveRunner<'a> {
                 .min(self.window_s)
                 .max(MIN_WINDOW_S)
         });
-        let o = self.transition(t_close, w, trace);
+        let o = self.transition(Seat::Upper, t_close, w, trace);
         learn(&mut self.close_release_s, &mut self.close_transition_s, &o);
         self.record(event, EventKind::Close, &o, 0.0)
     }
@@ -282,6 +296,7 @@ impl<'a> ValveRunner<'a> {
 
     fn transition(
         &mut self,
+        target: Seat,
         requested_s: f64,
         window_s: f64,
         trace: &mut Option<(f64, &mut Vec<Snapshot<'a>>)>,
@@ -293,11 +308,11 @@ impl<'a> ValveRunner<'a> {
             .map(|_| self.session.clone());
         let o = self
             .session
-            .transition_at_traced(requested_s, window_s, self.trace.as_mut());
+            .transition_to(target, requested_s, window_s, self.trace.as_mut());
         if let (Some((_, list)), Some(session)) = (trace.as_mut(), snap) {
             list.push(Snapshot {
                 session,
-                command: Some((requested_s, o.command_s, window_s)),
+                command: Some((target, requested_s, o.command_s, window_s)),
             });
         }
         o

@@ -474,7 +474,7 @@ impl<'a> Session<'a> {
         self.settle();
         let setup = self.scenario.transition;
         let hold_end = self.plant.state.time_s + setup.hold_before_ms * 1e-3;
-        self.transition_commanded(hold_end, setup.window_ms * 1e-3, trace)
+        self.transition_commanded(hold_end, setup.window_ms * 1e-3, trace, None)
     }
 
     /// A transition to the other seat commanded at the first controller sample at or after
@@ -499,7 +499,23 @@ impl<'a> Session<'a> {
                 self.seat = seat;
             }
         }
-        self.transition_commanded(command_s, window_s, trace)
+        self.transition_commanded(command_s, window_s, trace, None)
+    }
+
+    /// A transition onto `target`, commanded at the first controller sample at or after
+    /// `command_s` and measured over `window_s` (an engine's valve side: open means the lower
+    /// seat, closed the upper). If at that sample the valve already rests on `target` (an
+    /// earlier transition failed and the valve got there after all), nothing is commanded: the
+    /// outcome is a `not_held` failure with no flight, and the valve stays where it is, so the
+    /// transitions after it keep their direction.
+    pub fn transition_to(
+        &mut self,
+        target: Seat,
+        command_s: f64,
+        window_s: f64,
+        trace: Option<&mut TransitionTrace>,
+    ) -> TransitionOutcome {
+        self.transition_commanded(command_s, window_s, trace, Some(target))
     }
 
     fn transition_commanded(
@@ -507,11 +523,9 @@ impl<'a> Session<'a> {
         not_before_s: f64,
         window_s: f64,
         trace: Option<&mut TransitionTrace>,
+        target: Option<Seat>,
     ) -> TransitionOutcome {
         let setup = self.scenario.transition;
-        let from = self.seat;
-        let to = from.opposite();
-        let direction = Direction::leaving(from);
         let k_cmd = (not_before_s / self.tick_s - 1e-9)
             .ceil()
             .max(self.next_tick as f64) as u64;
@@ -528,6 +542,32 @@ impl<'a> Session<'a> {
             self.advance_until(trace_from, None, None);
         }
         self.advance_until(command_s, None, trace.as_deref_mut());
+        if let Some(target) = target {
+            let resting = self.plant.state.contact == Contact::Seated(target)
+                && self.ctrl.phase() == Phase::Holding { seat: target };
+            if resting {
+                self.seat = target;
+                return TransitionOutcome {
+                    direction: Direction::leaving(target.opposite()),
+                    command_s,
+                    release_delay_ms: None,
+                    transition_ms: None,
+                    contact_velocity_mps: None,
+                    energy_j: 0.0,
+                    peak_current_a: 0.0,
+                    max_rebound_mm: None,
+                    failures: Failures {
+                        not_held: true,
+                        ..Failures::default()
+                    },
+                    error_norm_m: self.ctrl.learning().map(|l| l.last_error_norm_m),
+                };
+            }
+            self.seat = target.opposite();
+        }
+        let from = self.seat;
+        let to = from.opposite();
+        let direction = Direction::leaving(from);
         let not_held = self.plant.state.contact != Contact::Seated(from);
         self.ctrl.request_transition(command_s);
         let energy0 = self.plant.state.energy_j;
