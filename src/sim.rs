@@ -11,11 +11,11 @@ use crate::params::ParamSource;
 use crate::usage;
 use crate::valve::{check_plot_path, print_json};
 use anyhow::Context;
+use camless_engine::{Crank, SpeedProfile, SpeedRange, ValveKind};
 use camless_engine::{Degrade, EngineConfig, Infeasible, ValveTiming, DEFAULT_I4_TOML};
-use camless_engine::{SpeedRange, ValveKind};
 use camless_enginesim::{
-    simulate_traced, simulate_with_progress, EventRecord, Figures, LiftTrace, SimOptions,
-    SimReport, TraceOptions,
+    simulate_speed, simulate_with_progress, EventRecord, Figures, LiftTrace, SimOptions, SimReport,
+    TraceOptions,
 };
 use camless_plot::{palette, Panel, Rgb, Series, TimeTraces, XyFigure};
 use camless_testbench::{ControllerChoice, OpenLoopCatch, Scenario};
@@ -54,7 +54,7 @@ pub const EVENT_COLUMNS: [&str; 19] = [
 ];
 
 #[derive(Args, Debug)]
-#[command(group(ArgGroup::new("speed").required(true).args(["rpm", "rpm_sweep"])))]
+#[command(group(ArgGroup::new("speed").required(true).args(["rpm", "rpm_sweep", "speed_profile"])))]
 pub struct SimArgs {
     /// Engine file (TOML, docs/engine.md). Default: the I4 built into the program
     /// (deploy/config/i4.toml).
@@ -68,6 +68,12 @@ pub struct SimArgs {
     /// speeds, within the engine's speed range): a row per speed instead of the valve table.
     #[arg(long, value_name = "FROM:TO:STEP", allow_hyphen_values = true)]
     rpm_sweep: Option<String>,
+    /// The crank follows a speed table instead of one speed: a CSV file of `time_s,rpm` lines
+    /// (optional header `time_s,rpm`, `#` comments), linearly interpolated, held before the
+    /// first and after the last point, every speed within the engine's range. The scheduler
+    /// plans each cycle at the speed its cycle starts with.
+    #[arg(long, value_name = "FILE.csv")]
+    speed_profile: Option<PathBuf>,
     /// Engine load, 0..=1.
     #[arg(long, value_name = "L")]
     load: f64,
@@ -239,6 +245,7 @@ fn progress_due(k: u64, step: u64, total: u64) -> bool {
 enum Speeds {
     One(f64),
     Sweep(RpmSweep),
+    Profile(SpeedProfile, PathBuf),
 }
 
 /// Everything a simulation needs besides its speed, loaded and checked.
@@ -258,16 +265,27 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
     if !(1..=MAX_CYCLES).contains(&args.cycles) {
         usage!("--cycles must be in 1..={MAX_CYCLES}, got {}", args.cycles);
     }
-    let speeds = match (args.rpm, args.rpm_sweep.as_deref()) {
-        (Some(rpm), None) => {
+    let speeds = match (
+        args.rpm,
+        args.rpm_sweep.as_deref(),
+        args.speed_profile.as_deref(),
+    ) {
+        (Some(rpm), None, None) => {
             if !(rpm.is_finite() && rpm > 0.0) {
                 usage!("--rpm must be a positive engine speed, got {rpm}");
             }
             Speeds::One(rpm)
         }
-        (None, Some(text)) => Speeds::Sweep(parse_sweep(text)?),
+        (None, Some(text), None) => Speeds::Sweep(parse_sweep(text)?),
+        (None, None, Some(path)) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read speed profile {}", path.display()))?;
+            let profile = SpeedProfile::from_csv_str(&text)
+                .with_context(|| format!("speed profile {}", path.display()))?;
+            Speeds::Profile(profile, path.to_path_buf())
+        }
         // clap's group makes exactly one of them required; this is its message.
-        _ => usage!("give exactly one of --rpm and --rpm-sweep"),
+        _ => usage!("give exactly one of --rpm, --rpm-sweep and --speed-profile"),
     };
     check_plot_path(args.plot.as_deref())?;
     for (what, path) in [("events file", &args.events), ("figure", &args.plot)] {
@@ -294,6 +312,13 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
             }
         }
         Speeds::Sweep(sweep) => check_sweep_range(sweep, range)?,
+        Speeds::Profile(profile, path) => {
+            let crank =
+                Crank::new(profile).with_context(|| format!("speed profile {}", path.display()))?;
+            crank
+                .check_range(&range)
+                .with_context(|| format!("speed profile {}", path.display()))?;
+        }
     }
     let (scenario, scenario_from) = load_scenario(source, args.scenario.as_deref())?;
     let controller = match args.controller {
@@ -309,12 +334,22 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
         controller,
     };
     match speeds {
-        Speeds::One(rpm) => run_one(source, args, &setup, rpm),
+        Speeds::One(rpm) => run_one(source, args, &setup, &SpeedProfile::Constant { rpm }),
         Speeds::Sweep(sweep) => run_sweep(source, args, &setup, &sweep),
+        Speeds::Profile(profile, _) => run_one(source, args, &setup, &profile),
     }
 }
 
-fn run_one(source: &ParamSource, args: &SimArgs, setup: &Setup, rpm: f64) -> anyhow::Result<()> {
+fn run_one(
+    source: &ParamSource,
+    args: &SimArgs,
+    setup: &Setup,
+    speed: &SpeedProfile,
+) -> anyhow::Result<()> {
+    let rpm = match speed {
+        SpeedProfile::Constant { rpm } => *rpm,
+        _ => 0.0,
+    };
     let Setup {
         config,
         engine_from,
@@ -345,7 +380,7 @@ fn run_one(source: &ParamSource, args: &SimArgs, setup: &Setup, rpm: f64) -> any
         last_cycle_lift: args.plot.is_some(),
         ..TraceOptions::default()
     };
-    let report = simulate_traced(config, scenario, *controller, op, trace, &progress)
+    let report = simulate_speed(config, scenario, *controller, op, speed, trace, &progress)
         .context("engine simulation")?;
     if terminal {
         eprint!("\r\x1b[K");
@@ -372,10 +407,14 @@ fn run_one(source: &ParamSource, args: &SimArgs, setup: &Setup, rpm: f64) -> any
         return print_json(&report);
     }
     let mut out = std::io::stdout().lock();
+    let speed = if report.speed == "constant" {
+        format!("{} rpm", report.rpm)
+    } else {
+        format!("speed {} (mean {:.0} rpm)", report.speed, report.rpm)
+    };
     let mut header = format!(
-        "engine {} ({engine_from}), {} rpm, load {}, {} cycles ({:.3} s), controller {}, seed {}; scenario {} ({scenario_from})",
+        "engine {} ({engine_from}), {speed}, load {}, {} cycles ({:.3} s), controller {}, seed {}; scenario {} ({scenario_from})",
         report.engine,
-        report.rpm,
         report.load,
         report.cycles,
         report.duration_s,

@@ -369,3 +369,94 @@ fn rpm_and_rpm_sweep_exclude_each_other_and_one_is_required() {
         "{err}"
     );
 }
+
+#[test]
+fn a_speed_profile_drives_the_crank_and_the_plans() {
+    let dir = tempfile::tempdir().unwrap();
+    let profile = dir.path().join("ramp.csv");
+    std::fs::write(
+        &profile,
+        "# a ramp from 1500 to 3000 rpm over the first second\ntime_s,rpm\n0,1500\n1.0,3000\n",
+    )
+    .unwrap();
+    let events = dir.path().join("events.csv");
+    let out = ok(&[
+        "sim",
+        "--speed-profile",
+        profile.to_str().unwrap(),
+        "--load",
+        "0.6",
+        "--cycles",
+        "12",
+        "--json",
+        "--events",
+        events.to_str().unwrap(),
+    ]);
+    let report = json(&out);
+    assert_eq!(report["speed"], "table of 2 points, 1500 to 3000 rpm");
+    let rpm = report["rpm"].as_f64().unwrap();
+    // 12 cycles from 1500 rpm up the ramp: the mean lies between the ends, and the run is
+    // shorter than 12 cycles at 1500 rpm (0.96 s).
+    assert!((1500.0..3000.0).contains(&rpm) && rpm > 1600.0, "{rpm}");
+    let duration = report["duration_s"].as_f64().unwrap();
+    assert!(duration < 0.95, "{duration}");
+    assert_eq!(report["total"]["transitions"], 16 * 12 * 2);
+    // The intake valves keep their timing on the accelerating crank.
+    let csv = std::fs::read_to_string(&events).unwrap();
+    let mut intake_errors = Vec::new();
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[1].contains(".in") {
+            if let Ok(e) = f[10].parse::<f64>() {
+                intake_errors.push(e.abs());
+            }
+        }
+    }
+    assert_eq!(intake_errors.len(), 8 * 12 * 2);
+    assert!(intake_errors.iter().all(|e| *e < 5.0), "{intake_errors:?}");
+
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "time_s,rpm\n0,1500\n1.0,fast\n").unwrap();
+    let err = fails(
+        &[
+            "sim",
+            "--speed-profile",
+            bad.to_str().unwrap(),
+            "--load",
+            "0.6",
+        ],
+        1,
+    );
+    assert!(
+        err.contains("bad.csv") && err.contains("line 3") && err.contains("fast"),
+        "{err}"
+    );
+    std::fs::write(&bad, "0,1500\n1.0,9000\n").unwrap();
+    let err = fails(
+        &[
+            "sim",
+            "--speed-profile",
+            bad.to_str().unwrap(),
+            "--load",
+            "0.6",
+        ],
+        1,
+    );
+    assert!(err.contains("9000") && err.contains("max_rpm"), "{err}");
+    let err = fails(
+        &[
+            "sim",
+            "--rpm",
+            "1500",
+            "--speed-profile",
+            profile.to_str().unwrap(),
+            "--load",
+            "0.6",
+        ],
+        2,
+    );
+    assert!(
+        err.contains("--speed-profile") || err.contains("--rpm"),
+        "{err}"
+    );
+}

@@ -20,7 +20,8 @@
 
 use camless_engine::{
     Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
-    ScheduleError, Scheduler, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
+    ScheduleError, Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, ValveTiming,
+    CYCLE_DEG,
 };
 use camless_physics::Seat;
 use camless_testbench::{ControllerChoice, Failures, RunError, Scenario, Session, Stat, Testbench};
@@ -246,6 +247,23 @@ impl Figures {
     }
 }
 
+fn describe_speed(speed: &SpeedProfile) -> String {
+    match speed {
+        SpeedProfile::Constant { .. } => "constant".to_string(),
+        SpeedProfile::Ramp {
+            from_rpm, to_rpm, ..
+        } => format!("ramp {from_rpm} to {to_rpm} rpm"),
+        SpeedProfile::Table { points } => {
+            let (lo, hi) = points
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+                    (a.0.min(p[1]), a.1.max(p[1]))
+                });
+            format!("table of {} points, {lo} to {hi} rpm", points.len())
+        }
+    }
+}
+
 /// The running timing estimates of one valve at the end [ms].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LearnedTiming {
@@ -285,7 +303,10 @@ pub struct SimReport {
     pub engine: String,
     pub cylinders: u32,
     pub valve_count: usize,
+    /// Engine speed [rpm]: the constant speed, or the mean over the run of a profile.
     pub rpm: f64,
+    /// `constant`, or the profile (`table of N points, A to B rpm`, `ramp A to B rpm`).
+    pub speed: String,
     pub load: f64,
     pub cycles: u64,
     pub seed: u64,
@@ -357,6 +378,22 @@ pub fn simulate_traced(
     trace: TraceOptions,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<SimReport, SimError> {
+    let speed = SpeedProfile::Constant { rpm: op.rpm };
+    simulate_speed(config, scenario, controller, op, &speed, trace, progress)
+}
+
+/// [`simulate_traced`] with the crank following `speed` (`op.rpm` is not used): the scheduler
+/// plans each cycle at the speed the crank has when the cycle starts, and every valve turns its
+/// targets into instants on that crank. The report's `rpm` is the mean speed over the run.
+pub fn simulate_speed(
+    config: &EngineConfig,
+    scenario: &Scenario,
+    controller: ControllerChoice,
+    op: SimOptions,
+    speed: &SpeedProfile,
+    trace: TraceOptions,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<SimReport, SimError> {
     if !(1..=MAX_CYCLES).contains(&op.cycles) {
         return Err(SimError::OutOfRange {
             field: "cycles",
@@ -366,15 +403,19 @@ pub fn simulate_traced(
     }
     let defaults = ValveTiming::default();
     let mut scheduler = Scheduler::new(config.clone(), defaults)?;
-    let point = OperatingPoint {
-        rpm: op.rpm,
-        load: op.load,
-    };
+    let crank = Crank::new(speed)?;
+    crank.check_range(&config.speed)?;
     let plans: Vec<CyclePlan> = (0..op.cycles)
-        .map(|c| scheduler.plan_cycle(c, point))
+        .map(|c| {
+            let start_s = crank.time_at(CYCLE_DEG * c as f64);
+            let point = OperatingPoint {
+                rpm: crank.rpm_at(start_s),
+                load: op.load,
+            };
+            scheduler.plan_cycle(c, point)
+        })
         .collect::<Result<_, _>>()?;
     let diagnostics: &Diagnostics = scheduler.diagnostics();
-    let crank = Crank::constant(op.rpm)?;
     let ids = config.valve_ids();
     let n = ids.len();
 
@@ -538,7 +579,13 @@ pub fn simulate_traced(
         engine: config.name.clone(),
         cylinders: config.cylinders,
         valve_count: n,
-        rpm: op.rpm,
+        // Mean speed: two revolutions a cycle.
+        rpm: if end_s > 0.0 {
+            2.0 * op.cycles as f64 * 60.0 / end_s
+        } else {
+            op.rpm
+        },
+        speed: describe_speed(speed),
         load: op.load,
         cycles: op.cycles,
         seed: op.seed,
