@@ -479,7 +479,14 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(20));
     };
 
-    // The scheduler has stopped the valves (its STOP); wait for them, then kill stragglers.
+    // The scheduler has stopped the valves (its STOP); wait for them, then kill stragglers. A
+    // scheduler that died sent no stop: the valves are asked to stop (SIGTERM) at once.
+    if !scheduler_status.success() {
+        eprintln!("camless up: the scheduler died ({scheduler_status}); stopping the valves");
+        for child in valves.iter().filter_map(|v| v.child.as_ref()) {
+            terminate(child);
+        }
+    }
     let grace = Instant::now();
     for v in valves.iter_mut() {
         if let Some(child) = v.child.as_mut() {

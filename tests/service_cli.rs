@@ -133,10 +133,13 @@ fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() 
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
 
-/// The pids of the valve processes of a run (children of `launcher` whose command line names
-/// `valve`).
-fn valve_pid(launcher: u32, valve: &str) -> Option<i32> {
-    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+/// The child processes of `launcher`: pid and command-line arguments.
+fn children(launcher: u32) -> Vec<(i32, Vec<String>)> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for e in dir.flatten() {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
             continue;
         };
@@ -151,15 +154,31 @@ fn valve_pid(launcher: u32, valve: &str) -> Option<i32> {
             continue;
         }
         let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        let args: Vec<String> = cmdline
+        let args = cmdline
             .split(|b| *b == 0)
             .map(|a| String::from_utf8_lossy(a).into_owned())
             .collect();
-        if args.iter().any(|a| a == "valve-controller") && args.iter().any(|a| a == valve) {
-            return Some(pid);
-        }
+        out.push((pid, args));
     }
-    None
+    out
+}
+
+/// The pid of the valve process of `valve` in a run.
+fn valve_pid(launcher: u32, valve: &str) -> Option<i32> {
+    children(launcher)
+        .into_iter()
+        .find(|(_, args)| {
+            args.iter().any(|a| a == "valve-controller") && args.iter().any(|a| a == valve)
+        })
+        .map(|(pid, _)| pid)
+}
+
+/// The pid of the scheduler process of a run.
+fn scheduler_pid(launcher: u32) -> Option<i32> {
+    children(launcher)
+        .into_iter()
+        .find(|(_, args)| args.iter().any(|a| a == "scheduler"))
+        .map(|(pid, _)| pid)
 }
 
 #[test]
@@ -258,4 +277,24 @@ fn bad_flags_are_refused_before_anything_starts() {
     assert!(err.contains("--duration"), "{err}");
     let err = fails(&["valve-controller", "--valve", "c9.in9"], 2);
     assert!(err.contains("--valve") && err.contains("c9.in9"), "{err}");
+}
+
+#[test]
+fn a_dead_scheduler_stops_the_run_with_an_error_and_leaves_nothing() {
+    let p = prefix("sched");
+    let (child, rx) = spawn_up(&[
+        "--clock", "virtual", "--cycles", "5000", "--prefix", &p, "--json",
+    ]);
+    let mut log = until_ready(&rx);
+    let victim = scheduler_pid(child.id()).expect("the scheduler process");
+    kill_hard(victim);
+    let since = Instant::now();
+    let output = child.wait_with_output().unwrap();
+    assert!(since.elapsed() < Duration::from_secs(20));
+    log.extend(rx.try_iter());
+    let log = log.join("\n");
+    assert_eq!(output.status.code(), Some(1), "{log}");
+    assert!(log.contains("the scheduler died"), "{log}");
+    assert!(log.contains("error: the scheduler failed"), "{log}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
