@@ -365,7 +365,16 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
         trace: args.run.trace,
         ..ValveOptions::default()
     };
-    run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;
+    let summary = run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;
+    if summary.missed_deadlines > 0 {
+        eprintln!(
+            "{name}: {} of {} transitions missed their deadline; the latest began {:.1} ms after its instant, at engine time {:.3} s",
+            summary.missed_deadlines,
+            summary.transitions,
+            summary.worst_lateness_s * 1e3,
+            summary.worst_lateness_at_s
+        );
+    }
     Ok(())
 }
 

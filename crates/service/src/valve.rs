@@ -71,6 +71,11 @@ pub struct ValveSummary {
     pub not_flown: u64,
     /// Real time: transitions computed later than the deadline after their instant.
     pub missed_deadlines: u64,
+    /// Real time: the latest a transition's batch began after its instant [s] (0 if none was
+    /// late), and the engine time it happened at: misses of many valves at one instant are a
+    /// stall of the machine, not of the valve.
+    pub worst_lateness_s: f64,
+    pub worst_lateness_at_s: f64,
     /// Messages lost or reordered on the crank and command streams.
     pub gaps: u64,
     /// Start-up from neutral after a restart [s].
@@ -366,6 +371,10 @@ fn drive<T: Transport, A: ValveActuator>(
                     (Some(due), Some(now)) if now >= due - lead => {
                         if now - due > options.deadline.as_secs_f64() {
                             st.summary.missed_deadlines += 1;
+                        }
+                        if now - due > st.summary.worst_lateness_s {
+                            st.summary.worst_lateness_s = now - due;
+                            st.summary.worst_lateness_at_s = now;
                         }
                         let Some(ev) = st.queue.front().copied() else {
                             continue;
