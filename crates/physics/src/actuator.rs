@@ -406,7 +406,9 @@ impl Actuator {
                 let sc = tolerance * (scale[j] + y0[j].abs().max(y5[j].abs()));
                 norm = norm.max(err[j].abs() / sc);
             }
-            let factor = if norm == 0.0 {
+            // 0.9 norm^-0.2 reaches the growth cap of 5 below norm = 1.89e-4: below 1.8e-4 the
+            // power is not needed to know the result (the same factor, bit for bit).
+            let factor = if norm < 1.8e-4 {
                 5.0
             } else {
                 (0.9 * norm.powf(-0.2)).clamp(0.2, 5.0)
