@@ -10,7 +10,7 @@
 //! observable from position (their force is small far from the seats), so only position and
 //! velocity are corrected.
 
-use camless_physics::actuator::FRICTION_SMOOTHING_MPS;
+use camless_physics::actuator::friction_direction;
 use camless_physics::identify::{blocked_current, blocked_flux_linkage};
 use camless_physics::{ActuatorParams, MagnetParams, Seat};
 use serde::Serialize;
@@ -100,7 +100,7 @@ pub fn flux_derivatives(
         - mag.force(xl, il)
         - 2.0 * mech.spring_n_per_m * y[0]
         - mech.damping_n_s_per_m * y[1]
-        - mech.friction_n * (y[1] / FRICTION_SMOOTHING_MPS).tanh();
+        - mech.friction_n * friction_direction(y[1]);
     let r = mag.resistance_ohm;
     ([y[1], f / mech.mass_kg, vu - r * iu, vl - r * il], iu, il)
 }

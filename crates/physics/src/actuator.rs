@@ -10,6 +10,21 @@ use crate::params::ActuatorParams;
 /// Friction is regularised as F_f tanh(v / v_s) so the right-hand side stays Lipschitz; this
 /// velocity is far below anything a sensor resolves.
 pub const FRICTION_SMOOTHING_MPS: f64 = 1e-3;
+
+/// tanh(v / [`FRICTION_SMOOTHING_MPS`]), the direction of the regularised friction. Beyond 22
+/// smoothing speeds tanh is exactly +-1 in f64 (glibc returns `1 - tiny` there): most of a
+/// flight then costs no transcendental call, with the same value bit for bit.
+#[inline]
+pub fn friction_direction(v_mps: f64) -> f64 {
+    let x = v_mps / FRICTION_SMOOTHING_MPS;
+    if x >= 22.0 {
+        1.0
+    } else if x <= -22.0 {
+        -1.0
+    } else {
+        x.tanh()
+    }
+}
 /// A rebound slower than this ends in resting contact instead of another flight.
 pub const REST_VELOCITY_MPS: f64 = 0.01;
 /// Event times are located to this precision [s].
@@ -268,7 +283,7 @@ pub fn derivatives(p: &ActuatorParams, contact: Contact, y: &Vector, u: &PlantIn
         - fl
         - 2.0 * mech.spring_n_per_m * z
         - mech.damping_n_s_per_m * v
-        - mech.friction_n * (v / FRICTION_SMOOTHING_MPS).tanh()
+        - mech.friction_n * friction_direction(v)
         + u.gas_force_n)
         / mech.mass_kg;
     [v, dv, diu, dil, power]
@@ -549,5 +564,24 @@ impl Actuator {
         let s = &self.state;
         0.5 * m.mass_kg * s.velocity_mps * s.velocity_mps
             + m.spring_n_per_m * s.position_m * s.position_m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn friction_direction_is_tanh_bit_for_bit() {
+        // Across the shortcut's edges and far beyond, both signs.
+        for k in 0..=200_000 {
+            let v = (k as f64 - 100_000.0) * 1e-6 * 0.4; // -40..40 mm/s in 0.4 um/s steps
+            let tanh = (v / FRICTION_SMOOTHING_MPS).tanh();
+            assert_eq!(friction_direction(v).to_bits(), tanh.to_bits(), "v = {v}");
+        }
+        for v in [0.021_999_9, 0.022, 0.022_000_1, 1.0, 3.0, -0.022, -5.0] {
+            let tanh = (v / FRICTION_SMOOTHING_MPS).tanh();
+            assert_eq!(friction_direction(v).to_bits(), tanh.to_bits(), "v = {v}");
+        }
     }
 }
