@@ -10,22 +10,19 @@
 use camless_engine::{Blowdown, Crank, EventAction, ValveCommand, ValveKind, ValveTiming};
 use camless_physics::{Contact, Seat};
 use camless_testbench::{
-    ControllerChoice, GasForce, RunError, Scenario, Session, Testbench, TransitionOutcome,
-    TransitionTrace, DEFAULT_METHOD,
+    BlowdownGas, ControllerChoice, GasForce, RunError, Scenario, Session, Testbench,
+    TransitionOutcome, TransitionTrace, DEFAULT_METHOD,
 };
 
 use crate::{EventKind, EventRecord, LearnedTiming, Snapshot};
 
-/// Points of the blowdown lift profile handed to the plant (0 to full lift).
-const GAS_PROFILE_POINTS: usize = 33;
 /// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
 const BELIEF_PROFILE_POINTS: usize = 8;
-/// The controller plans for this much more blowdown than the scheduler's model gives. A flight
-/// short of energy stalls off the seat and loses the whole opening, one with energy to spare
-/// only lands harder; over 20 runs of the paper scenario against the 185 N blowdown of the I4
-/// at 1500 rpm and load 0.6 (`camless valve transition --controller lq` with the profile as
-/// `gas` and the scaled one as `model_gas`), 1.0 left 10 openings without a catch, 1.1 none
-/// (11 late, 1 bounce) and 1.2 none with 8 bounces.
+/// The controller plans for this much more blowdown than the scheduler's profile gives. A
+/// flight short of energy stalls off the seat and loses the whole opening, one with energy to
+/// spare only lands harder. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles, seed 1 (`camless
+/// sim`, the plant blowing down along its actual lift): failed transitions of 6400 with 1.0:
+/// 1779, 1.05: 1582, 1.1: 676, 1.15: 756 (more bounces).
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.1;
 /// Weight of a new measurement in a valve's running timing estimates.
 pub const ESTIMATE_GAIN: f64 = 0.5;
@@ -82,6 +79,7 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
         let full_lift_m = 2.0 * plain.model.mechanical.half_travel_m;
         let transition_s = ValveTiming::default().transition_s;
         let profile = |points, scale: f64| GasForce {
+            blowdown: None,
             force_n: None,
             profile: Some(
                 blowdown
@@ -91,7 +89,17 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
                     .collect(),
             ),
         };
-        world.gas = profile(GAS_PROFILE_POINTS, 1.0);
+        // The plant's cylinder blows down through the valve as it actually opens (a slow
+        // opening meets less force at a given lift than the scheduler's 3.6 ms lift assumes);
+        // the controller is told the scheduler's profile over the lift.
+        world.gas = GasForce {
+            blowdown: Some(BlowdownGas {
+                force_n: blowdown.force_at_evo_n(),
+                tau_ms: blowdown.tau_s * 1e3,
+            }),
+            force_n: None,
+            profile: None,
+        };
         world.model_gas = profile(BELIEF_PROFILE_POINTS, BLOWDOWN_PLAN_MARGIN);
     }
     world

@@ -30,8 +30,8 @@ pub use runner::{
     DEFAULT_METHOD, GAS_PROFILE_STEP_S,
 };
 pub use scenario::{
-    GasForce, Scenario, ScenarioError, Sensors, Spread, SpreadDistribution, TransitionSetup,
-    PAPER_TOML,
+    BlowdownGas, GasForce, Scenario, ScenarioError, Sensors, Spread, SpreadDistribution,
+    TransitionSetup, PAPER_TOML,
 };
 pub use stats::{FailureCounts, Stat, Summary};
 

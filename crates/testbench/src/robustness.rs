@@ -196,10 +196,12 @@ pub fn departures() -> Vec<Departure> {
         out.push(Departure::Supply { volts });
     }
     out.push(Departure::Gas(GasForce {
+        blowdown: None,
         force_n: None,
         profile: Some(GAS_PROFILE.to_vec()),
     }));
     out.push(Departure::Gas(GasForce {
+        blowdown: None,
         force_n: Some(GAS_BOUND_N),
         profile: None,
     }));

@@ -353,6 +353,9 @@ pub struct Session<'a> {
     pending: VecDeque<(f64, CoilCommand)>,
     active: CoilCommand,
     gas_on: bool,
+    /// Integral of the lift fraction over the time since the gas came on [s] (a blowdown
+    /// decays with it).
+    gas_area_s: f64,
     seat: Seat,
 }
 
@@ -396,6 +399,7 @@ impl<'a> Session<'a> {
             pending: VecDeque::with_capacity(capacity),
             active: CoilCommand::default(),
             gas_on: false,
+            gas_area_s: 0.0,
             seat: start,
         })
     }
@@ -572,6 +576,7 @@ impl<'a> Session<'a> {
         self.ctrl.request_transition(command_s);
         let energy0 = self.plant.state.energy_j;
         self.gas_on = direction == Direction::Opening;
+        self.gas_area_s = 0.0;
         self.plant.take_excursion();
         let mut monitor = Monitor {
             from,
@@ -659,10 +664,18 @@ impl<'a> Session<'a> {
     }
 
     /// What acts on the plant from now: the applied command and the gas force here.
+    /// Lift over the full lift, 0 on the closed seat, 1 on the open one.
+    fn lift_fraction(&self) -> f64 {
+        let z0 = self.plant.params.mechanical.half_travel_m;
+        ((z0 - self.plant.state.position_m) / (2.0 * z0)).clamp(0.0, 1.0)
+    }
+
     fn input(&self) -> PlantInput {
         let z0 = self.plant.params.mechanical.half_travel_m;
         let gas_force_n = if self.gas_on {
-            self.scenario.gas.at(z0 - self.plant.state.position_m)
+            self.scenario
+                .gas
+                .at_after(z0 - self.plant.state.position_m, self.gas_area_s)
         } else {
             0.0
         };
@@ -750,7 +763,12 @@ impl<'a> Session<'a> {
             let fine = self.gas_on && self.plant.state.contact == Contact::Free;
             let next = self.next_instant(t_end, fine);
             let input = self.input();
+            let lift_before = self.lift_fraction();
             let events = self.driver.drive(&mut self.plant, next - now, &input);
+            if self.gas_on {
+                // Trapezoid over the piece (at most GAS_PROFILE_STEP_S while the gas acts).
+                self.gas_area_s += 0.5 * (lift_before + self.lift_fraction()) * (next - now);
+            }
             let Some(m) = monitor.as_deref_mut() else {
                 continue;
             };

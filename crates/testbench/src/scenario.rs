@@ -103,6 +103,23 @@ pub struct GasForce {
     /// interpolated, held at the end values outside the table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub profile: Option<Vec<(f64, f64)>>,
+    /// A cylinder blowing down through the opening valve (an exhaust valve at EVO): the force
+    /// decays with the flow area the valve has opened, integrated over the time since the
+    /// command (the runner integrates it along the actual lift). Plant only: a controller's
+    /// belief (`model_gas`) is a constant or a profile.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blowdown: Option<BlowdownGas>,
+}
+
+/// The gas force of a blowdown: `force_n * exp(-A / tau)`, A the integral over time of the
+/// lift over the full lift (the open flow area as a fraction of the full one) [s].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlowdownGas {
+    /// The force on the closed valve at the command [N].
+    pub force_n: f64,
+    /// Decay time constant with the valve fully open [ms].
+    pub tau_ms: f64,
 }
 
 impl GasForce {
@@ -111,11 +128,24 @@ impl GasForce {
         Self {
             force_n: Some(0.0),
             profile: None,
+            blowdown: None,
         }
     }
 
-    /// The force at `lift_m` from the closed seat [N].
+    /// The force at `lift_m` from the closed seat [N], `open_area_s` (the integral of the lift
+    /// fraction over the time since the command, [`BlowdownGas`]) into the opening.
+    pub fn at_after(&self, lift_m: f64, open_area_s: f64) -> f64 {
+        match self.blowdown {
+            Some(b) => b.force_n * (-open_area_s / (b.tau_ms * 1e-3)).exp(),
+            None => self.at(lift_m),
+        }
+    }
+
+    /// The force at `lift_m` from the closed seat [N] (a blowdown: at the command).
     pub fn at(&self, lift_m: f64) -> f64 {
+        if let Some(b) = self.blowdown {
+            return b.force_n;
+        }
         if let Some(f) = self.force_n {
             return f;
         }
@@ -146,9 +176,10 @@ impl GasForce {
         GasBelief::from_points(&points).unwrap_or_default()
     }
 
-    /// Whether the force depends on the position (the runner then steps finer).
+    /// Whether the force changes during a flight (the runner then steps finer).
     pub fn varies_with_travel(&self) -> bool {
-        self.force_n.is_none() && self.profile.as_ref().is_some_and(|p| p.len() > 1)
+        self.blowdown.is_some()
+            || (self.force_n.is_none() && self.profile.as_ref().is_some_and(|p| p.len() > 1))
     }
 }
 
@@ -392,6 +423,34 @@ impl Scenario {
         max_points: usize,
     ) -> Result<(), ScenarioError> {
         const MAX_N: f64 = 2000.0;
+        if let Some(b) = g.blowdown {
+            if max_points < 64 || g.force_n.is_some() || g.profile.is_some() {
+                return Err(ScenarioError::Inconsistent {
+                    what: name.to_string(),
+                    detail: if max_points < 64 {
+                        "a blowdown is for the plant's gas only; tell the controller a constant \
+                         or a profile"
+                            .to_string()
+                    } else {
+                        "give exactly one of force_n, profile or blowdown".to_string()
+                    },
+                });
+            }
+            check(
+                &format!("{name}.blowdown.force_n"),
+                b.force_n,
+                0.0,
+                MAX_N,
+                "in 0..=2000 N",
+            )?;
+            return check(
+                &format!("{name}.blowdown.tau_ms"),
+                b.tau_ms,
+                0.01,
+                1000.0,
+                "in 0.01..=1000 ms",
+            );
+        }
         match (g.force_n, g.profile.as_deref()) {
             (Some(_), Some(_)) | (None, None) => Err(ScenarioError::Inconsistent {
                 what: name.to_string(),

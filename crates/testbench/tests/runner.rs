@@ -256,3 +256,39 @@ fn lq_controllers_are_designed_once_and_run() {
         assert_eq!(r[0].warmup_transitions, 2, "{}", c.name());
     }
 }
+
+#[test]
+fn a_blowdown_takes_less_work_than_its_force_held_constant() {
+    // The same force at the command; the blowdown decays as the valve opens, the constant not.
+    let run_with = |gas: &str| {
+        let s = Scenario::from_toml_str(gas).unwrap();
+        run(&s, &ControllerChoice::Lq, 0, &opening())
+            .unwrap()
+            .outcome
+    };
+    // The controller is told the constant in both runs.
+    let told = "[model_gas]\nforce_n = 60.0\n";
+    let constant = run_with(&format!("{told}[gas]\nforce_n = 60.0"));
+    let blowdown = run_with(&format!(
+        "{told}[gas]\nblowdown = {{ force_n = 60.0, tau_ms = 1.0 }}"
+    ));
+    let none = run_with(&format!("{told}[gas]\nforce_n = 0.0"));
+    // Release delay: the same force holds the closed valve on its seat either way.
+    let (rb, rc) = (
+        blowdown.release_delay_ms.unwrap(),
+        constant.release_delay_ms.unwrap(),
+    );
+    assert!((rb - rc).abs() < 0.02, "{rb} {rc}");
+    // In flight the blowdown pushes back less: the valve arrives sooner (or at all).
+    let tb = blowdown
+        .transition_ms
+        .expect("the blowdown opening touches");
+    let tc = constant
+        .transition_ms
+        .expect("the planned-for constant opening touches");
+    let t0 = none.transition_ms.expect("the opening without gas touches");
+    assert!(
+        t0 < tb && tb < tc,
+        "no gas {t0} ms, blowdown {tb} ms, constant {tc} ms"
+    );
+}

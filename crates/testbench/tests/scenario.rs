@@ -200,6 +200,30 @@ fn gas_force_is_one_of_two_forms() {
 }
 
 #[test]
+fn a_blowdown_decays_with_the_open_area_over_time() {
+    let s = Scenario::from_toml_str("[gas]\nblowdown = { force_n = 200.0, tau_ms = 1.0 }").unwrap();
+    assert_eq!(s.gas.at(0.0), 200.0);
+    assert_eq!(s.gas.at_after(2e-3, 0.0), 200.0);
+    // One time constant of full-open area: 1/e.
+    assert!((s.gas.at_after(8e-3, 1e-3) - 200.0 / std::f64::consts::E).abs() < 1e-9);
+    assert!(s.gas.varies_with_travel());
+    let e = err("[gas]\nblowdown = { force_n = 200.0, tau_ms = 0.0 }");
+    assert!(
+        e.contains("gas.blowdown.tau_ms") && e.contains("0.01..=1000"),
+        "{e}"
+    );
+    let e = err("[gas]\nblowdown = { force_n = 5000.0, tau_ms = 1.0 }");
+    assert!(
+        e.contains("gas.blowdown.force_n") && e.contains("5000"),
+        "{e}"
+    );
+    let e = err("[gas]\nforce_n = 1.0\nblowdown = { force_n = 200.0, tau_ms = 1.0 }");
+    assert!(e.contains("exactly one"), "{e}");
+    let e = err("[model_gas]\nblowdown = { force_n = 200.0, tau_ms = 1.0 }");
+    assert!(e.contains("model_gas") && e.contains("plant"), "{e}");
+}
+
+#[test]
 fn spread_is_reproducible_per_run_and_within_its_bounds() {
     let s = Scenario::paper();
     let p3 = s.plant_for_run(3).unwrap();
