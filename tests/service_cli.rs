@@ -62,6 +62,15 @@ fn spawn_up(args: &[&str]) -> (std::process::Child, std::sync::mpsc::Receiver<St
     (child, rx)
 }
 
+/// The stderr lines still to come, until the child's stderr closes (the reader thread ends).
+fn rest(rx: &std::sync::mpsc::Receiver<String>) -> Vec<String> {
+    let mut out = Vec::new();
+    while let Ok(line) = rx.recv_timeout(Duration::from_secs(10)) {
+        out.push(line);
+    }
+    out
+}
+
 /// The stderr lines up to the scheduler's "valves ready" (every valve has designed its
 /// controller and announced itself: the run is under way).
 fn until_ready(rx: &std::sync::mpsc::Receiver<String>) -> Vec<String> {
@@ -206,7 +215,7 @@ fn a_killed_valve_process_is_restarted_and_its_missing_events_are_reported() {
     );
     kill_hard(victim);
     let output = child.wait_with_output().unwrap();
-    log.extend(rx.try_iter());
+    log.extend(rest(&rx));
     let log = log.join("\n");
     assert!(output.status.success(), "{log}");
     assert!(log.contains("c2.ex1") && log.contains("died"), "{log}");
@@ -253,7 +262,7 @@ fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
     let since = Instant::now();
     let output = child.wait_with_output().unwrap();
     assert!(since.elapsed() < Duration::from_secs(20));
-    log.extend(rx.try_iter());
+    log.extend(rest(&rx));
     let log = log.join("\n");
     assert!(output.status.success(), "{log}");
     assert!(log.contains("stopping"), "{log}");
@@ -291,7 +300,7 @@ fn a_dead_scheduler_stops_the_run_with_an_error_and_leaves_nothing() {
     let since = Instant::now();
     let output = child.wait_with_output().unwrap();
     assert!(since.elapsed() < Duration::from_secs(20));
-    log.extend(rx.try_iter());
+    log.extend(rest(&rx));
     let log = log.join("\n");
     assert_eq!(output.status.code(), Some(1), "{log}");
     assert!(log.contains("the scheduler died"), "{log}");
