@@ -24,8 +24,12 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// sim`, the plant blowing down along its actual lift): failed transitions of 6400 with 1.0:
 /// 1779, 1.05: 1582, 1.1: 676, 1.15: 756 (more bounces).
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.1;
-/// Weight of a new measurement in a valve's running timing estimates.
-pub const ESTIMATE_GAIN: f64 = 0.5;
+/// Weight of a new measurement in a valve's running timing estimates. A transition's time
+/// varies from one event to the next (an exhaust closing after a late opening is released from
+/// the landing current): a lighter weight averages that out. Timing error p99 on the I4 at
+/// 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2: gain 0.5 1.032 / 0.897 deg,
+/// 0.3 0.984 / 0.841, 0.2 0.983 / 0.803; 0.3 still follows a change within a few events.
+pub const ESTIMATE_GAIN: f64 = 0.3;
 /// Shortest measuring window of a transition [s] (when commands crowd each other).
 pub const MIN_WINDOW_S: f64 = 0.1e-3;
 
