@@ -2,37 +2,15 @@
 
 use std::time::Duration;
 
+mod common;
+use common::*;
+
 use camless_bus::latency::ping_pong;
 use camless_bus::{
-    iceoryx2_config, leftover_files, remove_domain, BusConfig, EngineId, HeaderError,
-    Iox2Transport, OpenError, Receiver, RecvError, Stream, Transport, ValveCommand, ValveId,
-    WaitMode, WIRE_VERSION,
+    iceoryx2_config, BusConfig, HeaderError, Iox2Transport, OpenError, Receiver, RecvError, Stream,
+    Transport, ValveCommand, WaitMode, WIRE_VERSION,
 };
 use iceoryx2::prelude::*;
-
-/// Removes the test's iceoryx2 files even when the test fails (dropped last: declare first).
-struct Domain(String);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = remove_domain(&self.0);
-    }
-}
-
-fn ids() -> (EngineId, ValveId) {
-    (
-        EngineId::new("e1").expect("id"),
-        ValveId::new("c1.in1").expect("id"),
-    )
-}
-
-fn finish(config: &BusConfig) {
-    remove_domain(&config.prefix).expect("remove domain");
-    assert_eq!(
-        leftover_files(&config.prefix),
-        Vec::<std::path::PathBuf>::new()
-    );
-}
 
 /// A message from a build of another wire version, written by a raw iceoryx2 publisher on the
 /// same service (same type name, size and alignment, so iceoryx2 connects), is refused with a

@@ -5,30 +5,17 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::*;
+
 use camless_bus::{
-    cleanup_stale, leftover_files, remove_domain, BusConfig, EngineId, Health, HealthState,
-    Iox2Transport, Receiver, Sender, Stream, Transport, ValveCommand, ValveEvent, ValveId, Wake,
+    cleanup_stale, leftover_files, remove_domain, BusConfig, Health, HealthState, Iox2Transport,
+    Receiver, Sender, Stream, Transport, ValveCommand, ValveEvent, Wake,
 };
 
 const ROLE: &str = "CAMLESS_BUS_CHILD";
 const PREFIX: &str = "CAMLESS_BUS_PREFIX";
 const N: u64 = 10_000;
-
-/// Removes the test's iceoryx2 files even when the test fails (dropped last: declare first).
-struct Domain(String);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = remove_domain(&self.0);
-    }
-}
-
-fn ids() -> (EngineId, ValveId) {
-    (
-        EngineId::new("e1").expect("id"),
-        ValveId::new("c1.in1").expect("id"),
-    )
-}
 
 /// A child process, killed if the test fails before it has been waited for.
 struct Peer(Child);

@@ -4,10 +4,12 @@
 use std::thread;
 use std::time::{Duration, Instant};
 
+mod common;
+use common::*;
+
 use camless_bus::{
-    leftover_files, remove_domain, BusConfig, CrankState, EngineId, InProcHub, InProcTransport,
-    Iox2Transport, Receiver, SendError, Sender, Stream, TraceBatch, Transport, ValveCommand,
-    ValveEvent, ValveId, WaitMode, Wake,
+    BusConfig, CrankState, InProcHub, InProcTransport, Iox2Transport, Receiver, SendError, Sender,
+    Stream, TraceBatch, Transport, ValveCommand, ValveEvent, WaitMode, Wake,
 };
 
 /// Makes endpoints of one bus, one per thread (iceoryx2 ports are not `Send`).
@@ -31,11 +33,7 @@ impl Bus for Iox {
         Iox2Transport::new(&self.0, name).expect("iceoryx2 node")
     }
     fn finish(&self) {
-        remove_domain(&self.0.prefix).expect("remove domain");
-        assert_eq!(
-            leftover_files(&self.0.prefix),
-            Vec::<std::path::PathBuf>::new()
-        );
+        finish(&self.0);
     }
 }
 
@@ -50,22 +48,6 @@ impl Bus for InProc {
     fn endpoint(&self, _name: &str) -> InProcTransport {
         self.0.endpoint()
     }
-}
-
-/// Removes the test's iceoryx2 files even when the test fails (dropped last: declare first).
-struct Domain(String);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = remove_domain(&self.0);
-    }
-}
-
-fn ids() -> (EngineId, ValveId) {
-    (
-        EngineId::new("e1").expect("id"),
-        ValveId::new("c1.in1").expect("id"),
-    )
 }
 
 /// CPU time this thread has used [ns] (first field of /proc/thread-self/schedstat).
