@@ -221,7 +221,6 @@ pub fn run_scheduler<T: Transport>(
     let wall = Instant::now();
     let mut last_status = Instant::now();
     let mut planned = 0;
-    let mut stopped_early = false;
     let crank_state = |c: u64, flags: u32, grant: f64| CrankState {
         time_s: crank.time_at(CYCLE_DEG * c as f64),
         angle_deg: CYCLE_DEG * c as f64,
@@ -243,7 +242,6 @@ pub fn run_scheduler<T: Transport>(
                 let grant = crank.time_at(CYCLE_DEG * (c + 1) as f64);
                 crank_tx.send(crank_state(c, CrankState::VIRTUAL, grant))?;
                 if !await_acks(transport, &mut valves, &names, grant, options)? {
-                    stopped_early = true;
                     break;
                 }
                 if last_status.elapsed() >= options.status_period {
@@ -297,7 +295,6 @@ pub fn run_scheduler<T: Transport>(
                     status(&statuses(&valves, &[], false), now_s);
                 }
                 if transport.wait(options.crank_period)? == Wake::Terminate {
-                    stopped_early = true;
                     break;
                 }
                 drain(&mut valves, &names, f64::NEG_INFINITY)?;
@@ -326,7 +323,6 @@ pub fn run_scheduler<T: Transport>(
         Clock::Virtual => crank.time_at(CYCLE_DEG * planned as f64),
         Clock::Real => wall_s,
     };
-    let _ = stopped_early;
 
     let diagnostics = scheduler.diagnostics();
     let counts: Vec<ValveCounts> = (0..valves.len())

@@ -470,26 +470,7 @@ impl State {
         // Commands before the crank: the scheduler sends an epoch's commands before its grant
         // and its last commands before the stop.
         loop {
-            while let Some(cmd) = ports.commands.try_recv()? {
-                n += 1;
-                self.last_command_seq = cmd.header.seq;
-                self.command_seq.observe(cmd.header.seq);
-                let (targets, gas) = targets_of(&cmd);
-                if targets.valve_index != self.index {
-                    return Err(ServiceError::Misrouted {
-                        valve: self.name.clone(),
-                        got: targets.valve_index,
-                    });
-                }
-                if !cmd.flies() {
-                    continue;
-                }
-                if self.gas.is_none() {
-                    self.gas = gas;
-                }
-                self.received_any = true;
-                self.queue.push_back(targets);
-            }
+            n += self.take_commands(ports)?;
             let Some(c) = ports.crank.try_recv()? else {
                 break;
             };
@@ -505,19 +486,7 @@ impl State {
             if c.is_stop() {
                 self.stop = true;
                 // The stop is the last message: take the commands sent before it.
-                while let Some(cmd) = ports.commands.try_recv()? {
-                    n += 1;
-                    self.last_command_seq = cmd.header.seq;
-                    self.command_seq.observe(cmd.header.seq);
-                    let (targets, gas) = targets_of(&cmd);
-                    if cmd.flies() && targets.valve_index == self.index {
-                        if self.gas.is_none() {
-                            self.gas = gas;
-                        }
-                        self.received_any = true;
-                        self.queue.push_back(targets);
-                    }
-                }
+                n += self.take_commands(ports)?;
                 break;
             }
         }
@@ -533,6 +502,33 @@ impl State {
 
     /// Sends a transition, then its trace (if recorded) in batches. The trace is telemetry: a
     /// full receiver drops batches (counted by the sender), never the event.
+    /// Queues every waiting command the valve flies (the first one's gas force sets its
+    /// world); returns how many were taken.
+    fn take_commands<T: Transport>(&mut self, ports: &mut Ports<T>) -> Result<usize, ServiceError> {
+        let mut n = 0;
+        while let Some(cmd) = ports.commands.try_recv()? {
+            n += 1;
+            self.last_command_seq = cmd.header.seq;
+            self.command_seq.observe(cmd.header.seq);
+            let (targets, gas) = targets_of(&cmd);
+            if targets.valve_index != self.index {
+                return Err(ServiceError::Misrouted {
+                    valve: self.name.clone(),
+                    got: targets.valve_index,
+                });
+            }
+            if !cmd.flies() {
+                continue;
+            }
+            if self.gas.is_none() {
+                self.gas = gas;
+            }
+            self.received_any = true;
+            self.queue.push_back(targets);
+        }
+        Ok(n)
+    }
+
     fn report<T: Transport>(
         &mut self,
         ports: &mut Ports<T>,

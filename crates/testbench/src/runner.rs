@@ -763,11 +763,11 @@ impl<'a> Session<'a> {
             let fine = self.gas_on && self.plant.state.contact == Contact::Free;
             let next = self.next_instant(t_end, fine);
             let input = self.input();
-            let lift_before = self.lift_fraction();
+            let lift_before = self.gas_on.then(|| self.lift_fraction());
             let events = self.driver.drive(&mut self.plant, next - now, &input);
-            if self.gas_on {
+            if let Some(before) = lift_before {
                 // Trapezoid over the piece (at most GAS_PROFILE_STEP_S while the gas acts).
-                self.gas_area_s += 0.5 * (lift_before + self.lift_fraction()) * (next - now);
+                self.gas_area_s += 0.5 * (before + self.lift_fraction()) * (next - now);
             }
             let Some(m) = monitor.as_deref_mut() else {
                 continue;
