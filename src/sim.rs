@@ -352,10 +352,9 @@ fn run_one(
     };
     let Setup {
         config,
-        engine_from,
         scenario,
-        scenario_from,
         controller,
+        ..
     } = setup;
     let seed = args.seed.unwrap_or(scenario.seed);
     let op = SimOptions {
@@ -412,28 +411,8 @@ fn run_one(
     } else {
         format!("speed {} (mean {:.0} rpm)", report.speed, report.rpm)
     };
-    let mut header = format!(
-        "engine {} ({engine_from}), {speed}, load {}, {} cycles ({:.3} s), controller {}, seed {}; scenario {} ({scenario_from})",
-        report.engine,
-        report.load,
-        report.cycles,
-        report.duration_s,
-        report.controller,
-        report.seed,
-        report.scenario
-    );
-    if source.path.is_some() {
-        header.push_str(&format!(", actuator {}", source.describe()));
-    }
-    writeln!(out, "{header}")?;
-    writeln!(out, "scheduler: {}", report.scheduler)?;
-    if !report.deactivated_cylinders.is_empty() {
-        writeln!(
-            out,
-            "deactivated cylinders: {:?} (their valves stay closed)",
-            report.deactivated_cylinders
-        )?;
-    }
+    let cycles = format!("{} cycles ({:.3} s)", report.cycles, report.duration_s);
+    print_header(&mut out, source, setup, &report, &speed, &cycles, true)?;
     print_table(&mut out, &report)?;
     if let Some(path) = &args.events {
         writeln!(
@@ -449,6 +428,38 @@ fn run_one(
             "figures written to {} (valve lift) and {} (contact velocity)",
             lift.display(),
             contact.display()
+        )?;
+    }
+    Ok(())
+}
+
+/// The lines above a table: what was simulated, where its engine and scenario came from, the
+/// scheduler's summary (one run) and the deactivated cylinders.
+fn print_header(
+    out: &mut impl Write,
+    source: &ParamSource,
+    setup: &Setup,
+    r: &SimReport,
+    speed: &str,
+    cycles: &str,
+    scheduler: bool,
+) -> std::io::Result<()> {
+    let mut header = format!(
+        "engine {} ({}), {speed}, load {}, {cycles}, controller {}, seed {}; scenario {} ({})",
+        r.engine, setup.engine_from, r.load, r.controller, r.seed, r.scenario, setup.scenario_from
+    );
+    if source.path.is_some() {
+        header.push_str(&format!(", actuator {}", source.describe()));
+    }
+    writeln!(out, "{header}")?;
+    if scheduler {
+        writeln!(out, "scheduler: {}", r.scheduler)?;
+    }
+    if !r.deactivated_cylinders.is_empty() {
+        writeln!(
+            out,
+            "deactivated cylinders: {:?} (their valves stay closed)",
+            r.deactivated_cylinders
         )?;
     }
     Ok(())
@@ -768,10 +779,9 @@ fn run_sweep(
 ) -> anyhow::Result<()> {
     let Setup {
         config,
-        engine_from,
         scenario,
-        scenario_from,
         controller,
+        ..
     } = setup;
     let seed = args.seed.unwrap_or(scenario.seed);
     let terminal = std::io::stderr().is_terminal();
@@ -832,29 +842,14 @@ fn run_sweep(
     let Some(r0) = reports.first() else {
         anyhow::bail!("--rpm-sweep {} has no speeds", sweep.text);
     };
-    let mut header = format!(
-        "engine {} ({engine_from}), rpm sweep {} ({n} speeds from {} to {} rpm), load {}, {} cycles per speed, controller {}, seed {}; scenario {} ({scenario_from})",
-        r0.engine,
+    let speed = format!(
+        "rpm sweep {} ({n} speeds from {} to {} rpm)",
         sweep.text,
         sweep.points.first().copied().unwrap_or(sweep.from),
         sweep.points.last().copied().unwrap_or(sweep.to),
-        r0.load,
-        r0.cycles,
-        r0.controller,
-        r0.seed,
-        r0.scenario
     );
-    if source.path.is_some() {
-        header.push_str(&format!(", actuator {}", source.describe()));
-    }
-    writeln!(out, "{header}")?;
-    if !r0.deactivated_cylinders.is_empty() {
-        writeln!(
-            out,
-            "deactivated cylinders: {:?} (their valves stay closed)",
-            r0.deactivated_cylinders
-        )?;
-    }
+    let cycles = format!("{} cycles per speed", r0.cycles);
+    print_header(&mut out, source, setup, r0, &speed, &cycles, false)?;
     print_sweep_table(&mut out, &reports)?;
 
     // Where events first become infeasible, per kind, with the speed below it in the sweep.
