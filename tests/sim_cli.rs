@@ -36,11 +36,9 @@ fn sim_table_and_events_csv() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("events.csv");
     let csv_s = csv.to_str().unwrap();
-    let o = camless(&[
+    let out = ok(&[
         "sim", "--rpm", "1500", "--load", "0.2", "--cycles", "1", "--events", csv_s,
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("c1.in1"), "{out}");
     assert!(out.contains("engine "), "{out}");
     assert!(out.contains("deactivated"), "{out}");
@@ -116,11 +114,9 @@ fn sim_plot_writes_the_lift_diagram_and_the_contact_histogram() {
     let dir = tempfile::tempdir().unwrap();
     let lift = dir.path().join("lift.svg");
     let lift_s = lift.to_str().unwrap();
-    let o = camless(&[
+    let out = ok(&[
         "sim", "--rpm", "1500", "--load", "0.6", "--cycles", "2", "--plot", lift_s,
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("lift-contact.svg"), "{out}");
     let svg = std::fs::read_to_string(&lift).unwrap();
     assert!(
