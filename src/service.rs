@@ -319,13 +319,12 @@ pub fn scheduler(source: &ParamSource, args: &SchedulerArgs) -> anyhow::Result<(
         shown = true;
         let _ = print_status(&mut out, valves, t_s, false, terminal);
     };
-    let report = run_scheduler(
-        &transport,
-        &spec,
-        &args.run.scheduler_options(),
-        &mut status,
-    )
-    .context("scheduler")?;
+    // Without a live table the statuses are only wanted once, when every valve is ready.
+    let options = SchedulerOptions {
+        status_period: live.then_some(Duration::from_secs(1)),
+        ..args.run.scheduler_options()
+    };
+    let report = run_scheduler(&transport, &spec, &options, &mut status).context("scheduler")?;
     if let Some(path) = &args.output.events {
         write_events(path, &[(None, &report.events)])?;
     }

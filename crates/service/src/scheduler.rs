@@ -42,8 +42,8 @@ pub struct SchedulerOptions {
     /// Real time: and at least this long ahead (two crank periods and more), so a scheduler
     /// that sleeps a crank period between messages is never late with a command.
     pub lookahead: Duration,
-    /// Period of the status callback.
-    pub status_period: Duration,
+    /// Period of the status callback after the first (`None`: only the first, at the start).
+    pub status_period: Option<Duration>,
 }
 
 impl Default for SchedulerOptions {
@@ -55,7 +55,7 @@ impl Default for SchedulerOptions {
             crank_period: Duration::from_millis(50),
             lookahead_cycles: 2,
             lookahead: Duration::from_millis(150),
-            status_period: Duration::from_secs(1),
+            status_period: Some(Duration::from_secs(1)),
         }
     }
 }
@@ -150,6 +150,8 @@ struct Valve<T: Transport> {
 /// Runs the scheduler of `spec` until its cycles are done (virtual time, or real time without a
 /// duration), its duration passed, or a termination signal; `status` is called once every
 /// valve has announced itself (engine time 0), then every [`SchedulerOptions::status_period`]
+/// (if any: the statuses are computed over every transition so far, work a run without a live
+/// table should not pay for)
 /// with the valves so far and the engine time.
 pub fn run_scheduler<T: Transport>(
     transport: &T,
@@ -244,7 +246,10 @@ pub fn run_scheduler<T: Transport>(
                 if !await_acks(transport, &mut valves, &names, grant, options)? {
                     break;
                 }
-                if last_status.elapsed() >= options.status_period {
+                if options
+                    .status_period
+                    .is_some_and(|p| last_status.elapsed() >= p)
+                {
                     last_status = Instant::now();
                     status(&statuses(&valves, &[], false), grant);
                 }
@@ -290,7 +295,10 @@ pub fn run_scheduler<T: Transport>(
                         ..CrankState::default()
                     })?;
                 }
-                if last_status.elapsed() >= options.status_period {
+                if options
+                    .status_period
+                    .is_some_and(|p| last_status.elapsed() >= p)
+                {
                     last_status = Instant::now();
                     status(&statuses(&valves, &[], false), now_s);
                 }
