@@ -89,7 +89,16 @@ pub struct Testbench<'a> {
 
 impl<'a> Testbench<'a> {
     pub fn new(scenario: &'a Scenario, controller: ControllerChoice) -> Result<Self, RunError> {
-        let mut config = controller.config();
+        Self::with_config(scenario, controller, controller.config())
+    }
+
+    /// A controller of kind `controller` with settings of its own (weights, plan, learning):
+    /// for studies of the design. The delay and the gas belief still come from the scenario.
+    pub fn with_config(
+        scenario: &'a Scenario,
+        controller: ControllerChoice,
+        mut config: ControllerConfig,
+    ) -> Result<Self, RunError> {
         // The controller knows its own computation delay (its hardware), not the plant.
         config.command_delay_s = scenario.control_delay_us * 1e-6;
         if let ControllerKind::Lq(settings) = &mut config.kind {

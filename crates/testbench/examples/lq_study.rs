@@ -1,0 +1,191 @@
+//! A design study of the LQ controller: the paper scenario (or a scenario file) run with
+//! settings changed from the defaults, one line of figures per setting.
+//!
+//! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
+//! [--learn] [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
+//! margin), boost_mm, boost_v, capture (m/s), switch_mm, near_v, near_i, far_i, target (learning
+//! m/s), gain (learning).
+
+use camless_control::ControllerKind;
+use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let mut scenario = Scenario::paper();
+    let mut runs = 20u64;
+    let mut learn = false;
+    let mut trace_file: Option<String> = None;
+    let mut list = false;
+    let mut cycles = 0u32;
+    let mut trace_run = 0u64;
+    let mut sets: Vec<(String, f64)> = Vec::new();
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--scenario" => {
+                let path = args.next().ok_or("--scenario needs a file")?;
+                scenario = Scenario::from_toml_str(&std::fs::read_to_string(path)?)?;
+            }
+            "--runs" => runs = args.next().ok_or("--runs needs N")?.parse()?,
+            "--learn" => learn = true,
+            "--list" => list = true,
+            "--cycles" => cycles = args.next().ok_or("--cycles needs K")?.parse()?,
+            "--run" => trace_run = args.next().ok_or("--run needs K")?.parse()?,
+            "--trace" => trace_file = Some(args.next().ok_or("--trace needs a file")?),
+            kv => {
+                let (k, v) = kv.split_once('=').ok_or("expected key=value")?;
+                sets.push((k.to_string(), v.parse()?));
+            }
+        }
+    }
+    let choice = if learn {
+        ControllerChoice::LqLearn
+    } else {
+        ControllerChoice::Lq
+    };
+    let mut config = choice.config();
+    if let ControllerKind::Lq(s) = &mut config.kind {
+        for (k, v) in &sets {
+            match k.as_str() {
+                "contact" => s.plan.contact_velocity_mps = *v,
+                "margin" => s.plan.holding_margin = *v,
+                "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
+                "boost_v" => s.plan.boost_voltage_v = *v,
+                "capture" => s.capture_velocity_mps = *v,
+                "switch_mm" => s.switch_gap_m = v * 1e-3,
+                "near_v" => s.near.velocity_mps = *v,
+                "near_i" => s.near.current_a = *v,
+                "far_i" => s.far.current_a = *v,
+                "target" => s.learning_target_mps = *v,
+                "gain" => s.learning_gain = *v,
+                other => return Err(format!("unknown key {other}").into()),
+            }
+        }
+    }
+    let bench = Testbench::with_config(&scenario, choice, config)?;
+    if cycles > 0 {
+        let mut session = bench.session(
+            trace_run,
+            camless_testbench::runner::DEFAULT_METHOD,
+            camless_physics::Seat::Upper,
+        )?;
+        for k in 0..2 * cycles {
+            let o = session.transition(None);
+            println!(
+                "{k:3} {:?}: v {} t {} {} err {:?} learned up {:.2} mWb low {:.2} mWb",
+                o.direction,
+                o.contact_velocity_mps
+                    .map_or("-".into(), |v| format!("{v:.3}")),
+                o.transition_ms.map_or("-".into(), |v| format!("{v:.3}")),
+                o.failures.describe(),
+                o.error_norm_m.map(|e| (e * 1e6).round()),
+                session
+                    .controller()
+                    .learned_table()
+                    .towards_upper
+                    .flux_offset_wb
+                    * 1e3,
+                session
+                    .controller()
+                    .learned_table()
+                    .towards_lower
+                    .flux_offset_wb
+                    * 1e3,
+            );
+        }
+        return Ok(());
+    }
+    if let Some(path) = &trace_file {
+        let (_, trace) = bench.run_traced(trace_run, &RunOptions::default())?;
+        let mut out = String::from("t_ms,z_mm,v,z_meas_mm,i_lower,u_lower,i_upper,u_upper,z_hat_mm,v_hat,i_hat,v_ref,i_ref\n");
+        for p in &trace.samples {
+            let (e, r) = (
+                p.estimate.unwrap_or_default(),
+                p.reference.unwrap_or_default(),
+            );
+            out += &format!(
+                "{:.4},{:.5},{:.4},{:.5},{:.4},{:.1},{:.4},{:.1},{:.5},{:.4},{:.4},{:.4},{:.4}\n",
+                (p.time_s - trace.command_s) * 1e3,
+                p.position_m * 1e3,
+                p.velocity_mps,
+                p.measured_position_m * 1e3,
+                p.current_lower_a,
+                p.voltage_lower_v,
+                p.current_upper_a,
+                p.voltage_upper_v,
+                e.position_m * 1e3,
+                e.velocity_mps,
+                e.current_a,
+                r.velocity_mps,
+                r.current_a
+            );
+        }
+        std::fs::write(path, out)?;
+        let session = bench.session(
+            trace_run,
+            camless_testbench::runner::DEFAULT_METHOD,
+            camless_physics::Seat::Upper,
+        )?;
+        if let Some(r) = session
+            .controller()
+            .planned_reference(camless_physics::Seat::Lower)
+        {
+            let mut out = String::from("t_ms,s_mm,v,i,u,flux\n");
+            for (k, x) in r.samples().iter().enumerate() {
+                out += &format!(
+                    "{:.4},{:.5},{:.4},{:.4},{:.1},{:.5}\n",
+                    k as f64 * r.dt_s * 1e3,
+                    x.position_m * 1e3,
+                    x.velocity_mps,
+                    x.current_a,
+                    x.voltage_v,
+                    x.flux_wb
+                );
+            }
+            std::fs::write(format!("{path}.ref.csv"), out)?;
+            eprintln!(
+                "plan: contact {:.3} m/s, transition {:.3} ms, release {:.3} ms",
+                r.contact_velocity_mps,
+                r.transition_s * 1e3,
+                r.release_delay_s * 1e3
+            );
+        }
+    }
+    let results = bench.run_many(0..runs, &RunOptions::default())?;
+    if list {
+        let nominal = scenario.model;
+        for r in &results {
+            let (pm, nm) = (&r.plant.mechanical, &nominal.mechanical);
+            let (pg, ng) = (&r.plant.magnet, &nominal.magnet);
+            let o = &r.outcome;
+            println!(
+                "run {:3}: m {:+5.1}% k {:+5.1}% k1 {:+5.1}% k2 {:+5.1}% Fmax {:+5.1}% r {:+5.1}% | v {} t {} {}",
+                r.run,
+                (pm.mass_kg / nm.mass_kg - 1.0) * 100.0,
+                (pm.spring_n_per_m / nm.spring_n_per_m - 1.0) * 100.0,
+                (pg.k1_h_m / ng.k1_h_m - 1.0) * 100.0,
+                (pg.k2_m / ng.k2_m - 1.0) * 100.0,
+                (pg.force_max_at_seat_n / ng.force_max_at_seat_n - 1.0) * 100.0,
+                (pg.resistance_ohm / ng.resistance_ohm - 1.0) * 100.0,
+                o.contact_velocity_mps.map_or("-".into(), |v| format!("{v:.3}")),
+                o.transition_ms.map_or("-".into(), |v| format!("{v:.3}")),
+                o.failures.describe(),
+            );
+        }
+    }
+    let s = Summary::of(&results);
+    let c = &s.contact_velocity_mps;
+    let t = &s.transition_ms;
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    println!(
+        "{sets:?}: contact mean {} max {} min {} p99 {} | transition {} max {} | failures {} {:?}",
+        f(c.mean),
+        f(c.max),
+        f(c.min),
+        f(c.p99),
+        f(t.mean),
+        f(t.max),
+        s.failures,
+        s.failures_by_kind
+    );
+    Ok(())
+}
