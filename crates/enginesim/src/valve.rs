@@ -63,6 +63,10 @@ impl From<&ValveCommand> for EventTargets {
     }
 }
 
+/// An engine valve's transition is late when it touches the target seat more than this after
+/// its running estimates (release delay plus transition) say it would [s].
+pub const LATE_MARGIN_S: f64 = 1.0e-3;
+
 /// The scenario every valve starts from: seeded for the simulation, no gas force (intake
 /// valves keep it so).
 pub fn plain_world(scenario: &Scenario, seed: u64) -> Scenario {
@@ -318,6 +322,13 @@ impl<'a> ValveRunner<'a> {
             .as_ref()
             .filter(|(from_s, _)| requested_s + window_s + 1e-3 >= *from_s)
             .map(|_| self.session.clone());
+        // Late is against what this valve expects of itself (the estimates its commands are
+        // timed by), not the bench's fixed deadline: an exhaust opening against the blowdown
+        // takes longer, and is on time all the same.
+        self.session.set_deadlines(
+            self.open_release_s + self.open_transition_s + LATE_MARGIN_S,
+            self.close_release_s + self.close_transition_s + LATE_MARGIN_S,
+        );
         let o = self
             .session
             .transition_to(target, requested_s, window_s, self.trace.as_mut());
@@ -382,12 +393,15 @@ fn update(old: &mut f64, new: Option<f64>) {
 
 /// Updates a direction's running estimates from one transition: the release delay whenever the
 /// valve was held and left its seat (a departure is measured whether the catch works or not),
-/// the transition time only from a transition without failure.
+/// the transition time from a transition that landed and held (late or not).
 fn learn(release_s: &mut f64, transition_s: &mut f64, o: &TransitionOutcome) {
     if !o.failures.not_held {
         update(release_s, o.release_delay_ms.map(|x| x * 1e-3));
     }
-    if !o.failures.any() {
+    // A late flight still landed and held: its time is what the valve does now (lateness is
+    // judged against this estimate, so leaving it out would freeze a wrong one).
+    let f = &o.failures;
+    if !(f.not_held || f.no_catch || f.bounce) {
         update(transition_s, o.transition_ms.map(|x| x * 1e-3));
     }
 }

@@ -130,3 +130,29 @@ fn the_simulation_is_pure_computation() {
         );
     }
 }
+
+#[test]
+fn an_exhaust_opening_is_late_against_its_own_estimate_not_the_bench_deadline() {
+    // Against the blowdown an exhaust opening touches the open seat about 5 ms after its
+    // command, longer than the bench's 5 ms deadline; the valve expects that of itself.
+    let report = run(1500.0, 0.6, 10);
+    let exhaust_openings = |cycle: u64| {
+        report
+            .events
+            .iter()
+            .filter(move |e| e.cycle >= cycle && e.kind == EventKind::Open && e.gas_force_n > 0.0)
+    };
+    let after_bench_deadline = exhaust_openings(2)
+        .filter(|e| e.release_delay_ms.unwrap_or(0.0) + e.transition_ms.unwrap_or(0.0) > 5.0)
+        .count();
+    let late = exhaust_openings(2).filter(|e| e.failures.late).count();
+    let all = exhaust_openings(2).count();
+    // Once the estimates have learned (they start at the bench's 3.6 ms flight), a quarter
+    // of the openings or more touch after 5 ms, and far fewer are late.
+    assert!(
+        after_bench_deadline * 4 > all,
+        "{after_bench_deadline} of {all}"
+    );
+    assert!(late * 4 < after_bench_deadline, "{late} late of {all}");
+    assert!(exhaust_openings(0).any(|e| e.cycle == 0 && e.failures.late));
+}

@@ -366,6 +366,8 @@ pub struct Session<'a> {
     /// decays with it).
     gas_area_s: f64,
     seat: Seat,
+    /// Late-failure deadlines from the command [s], (opening, closing); `None`: the scenario's.
+    deadlines_s: Option<(f64, f64)>,
 }
 
 impl<'a> Session<'a> {
@@ -410,7 +412,24 @@ impl<'a> Session<'a> {
             gas_on: false,
             gas_area_s: 0.0,
             seat: start,
+            deadlines_s: None,
         })
+    }
+
+    /// Judges lateness by deadlines of its own, from the command [s], one for openings and one
+    /// for closings, instead of the scenario's `transition.deadline_ms` (an engine valve is
+    /// late against its own planned flight, which a gas force lengthens).
+    pub fn set_deadlines(&mut self, opening_s: f64, closing_s: f64) {
+        self.deadlines_s = Some((opening_s, closing_s));
+    }
+
+    /// The late-failure deadline of a transition in `direction`, from the command [s].
+    pub fn deadline_s(&self, direction: Direction) -> f64 {
+        match (self.deadlines_s, direction) {
+            (Some((opening, _)), Direction::Opening) => opening,
+            (Some((_, closing)), Direction::Closing) => closing,
+            (None, _) => self.scenario.transition.deadline_ms * 1e-3,
+        }
     }
 
     /// The controller's sample period [s]: commands take effect on its samples.
@@ -608,7 +627,7 @@ impl<'a> Session<'a> {
             not_held,
             no_catch: touched.is_none() || !resting,
             bounce: touched.is_some() && monitor.max_rebound_m > setup.bounce_mm * 1e-3,
-            late: touched.is_some_and(|(t, _)| t - command_s > setup.deadline_ms * 1e-3),
+            late: touched.is_some_and(|(t, _)| t - command_s > self.deadline_s(direction)),
         };
         self.seat = to;
         let _ = self.ctrl.take_transition_log();

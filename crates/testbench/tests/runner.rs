@@ -292,3 +292,31 @@ fn a_blowdown_takes_less_work_than_its_force_held_constant() {
         "no gas {t0} ms, blowdown {tb} ms, constant {tc} ms"
     );
 }
+
+#[test]
+fn a_session_judges_lateness_by_its_own_deadlines_when_given() {
+    let s = Scenario::paper();
+    let bench = camless_testbench::Testbench::new(&s, ControllerChoice::Lq).unwrap();
+    let session = || {
+        bench
+            .session(
+                0,
+                camless_testbench::runner::DEFAULT_METHOD,
+                camless_physics::Seat::Upper,
+            )
+            .unwrap()
+    };
+    let mut plain = session();
+    assert_eq!(plain.deadline_s(Direction::Opening), 5e-3);
+    let o = plain.transition(None);
+    assert!(!o.failures.late, "{o:?}");
+    let touch_s = (o.release_delay_ms.unwrap() + o.transition_ms.unwrap()) * 1e-3;
+    // The same flight against a deadline just before its touch is late; a closing deadline
+    // does not apply to an opening.
+    let mut strict = session();
+    strict.set_deadlines(touch_s - 0.1e-3, 1.0);
+    assert_eq!(strict.deadline_s(Direction::Closing), 1.0);
+    let late = strict.transition(None);
+    assert_eq!(late.contact_velocity_mps, o.contact_velocity_mps);
+    assert!(late.failures.late && !late.failures.bounce, "{late:?}");
+}
