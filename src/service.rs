@@ -261,6 +261,11 @@ pub struct SchedulerArgs {
     /// Print the live per-valve status table every second (on a terminal: in place).
     #[arg(long)]
     status: bool,
+    /// Take over a run under way from a scheduler that died (what `camless up` starts after
+    /// one): the engine time and each valve's last commanded cycle come from the valves'
+    /// heartbeats; the report covers the transitions received from then on.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Args, Debug)]
@@ -322,6 +327,7 @@ pub fn scheduler(source: &ParamSource, args: &SchedulerArgs) -> anyhow::Result<(
     // Without a live table the statuses are only wanted once, when every valve is ready.
     let options = SchedulerOptions {
         status_period: live.then_some(Duration::from_secs(1)),
+        resume: args.resume,
         ..args.run.scheduler_options()
     };
     let report = run_scheduler(&transport, &spec, &options, &mut status).context("scheduler")?;
@@ -382,6 +388,9 @@ const FIRST_BACKOFF: Duration = Duration::from_millis(100);
 const MAX_BACKOFF: Duration = Duration::from_secs(5);
 /// A process that lived this long resets its back-off.
 const STABLE_AFTER: Duration = Duration::from_secs(10);
+/// A scheduler that dies this many times, each within [`STABLE_AFTER`] of its start, ends the
+/// run instead of being replaced again.
+const MAX_QUICK_SCHEDULER_RESTARTS: u32 = 3;
 /// How long the launcher waits for an orderly stop before it kills.
 const STOP_GRACE: Duration = Duration::from_secs(20);
 
@@ -468,9 +477,46 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     }
 
     let mut stopping_since: Option<Instant> = None;
+    let mut scheduler_restarts = 0u32;
+    let mut scheduler_started = Instant::now();
+    let mut scheduler_backoff = FIRST_BACKOFF;
     let scheduler_status: ExitStatus = loop {
         if let Some(status) = scheduler.try_wait().context("watching the scheduler")? {
-            break status;
+            // A scheduler that died while the run goes on is replaced by one that takes the
+            // run over (`--resume`); one that keeps dying ends the run.
+            let dying = scheduler_started.elapsed() < STABLE_AFTER;
+            if status.success() || stopping_since.is_some() || stop.load(Ordering::Relaxed) {
+                break status;
+            }
+            if dying && scheduler_restarts >= MAX_QUICK_SCHEDULER_RESTARTS {
+                eprintln!(
+                    "camless up: the scheduler died ({status}) again, {} times within {STABLE_AFTER:?} of starting; giving up",
+                    scheduler_restarts + 1
+                );
+                break status;
+            }
+            if !dying {
+                scheduler_backoff = FIRST_BACKOFF;
+            }
+            eprintln!(
+                "camless up: the scheduler died ({status}); resuming the run with a new one in {scheduler_backoff:?}"
+            );
+            if let Err(e) = cleanup_stale(&bus.prefix) {
+                eprintln!("camless up: cleaning after the scheduler: {e}");
+            }
+            std::thread::sleep(scheduler_backoff);
+            scheduler_backoff = (scheduler_backoff * 2).min(MAX_BACKOFF);
+            if scheduler_restarts == 0 {
+                sched_cmd.arg("--resume");
+            }
+            scheduler = spawn(&mut sched_cmd).context("resuming the scheduler")?;
+            scheduler_restarts += 1;
+            scheduler_started = Instant::now();
+            eprintln!(
+                "camless up: scheduler resumed, pid {} (restart {scheduler_restarts})",
+                scheduler.id()
+            );
+            continue;
         }
         if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
             eprintln!("camless up: stopping (signal)");
@@ -514,7 +560,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     }
     let wall = started.elapsed().as_secs_f64();
     let cpu = children_cpu_s();
-    let restarts: u32 = valves.iter().map(|v| v.restarts).sum();
+    let restarts: u32 = valves.iter().map(|v| v.restarts).sum::<u32>() + scheduler_restarts;
     let removed = remove_domain(&bus.prefix).context("removing the run's bus resources")?;
     let left = leftover_files(&bus.prefix);
     eprintln!(
@@ -702,5 +748,13 @@ fn print_summary(out: &mut impl Write, r: &ServiceReport) -> std::io::Result<()>
         r.engine_s,
         r.wall_s,
         r.real_time_factor
-    )
+    )?;
+    if let Some(cycle) = r.resumed_at_cycle {
+        writeln!(
+            out,
+            "this scheduler took the run over at cycle {cycle} (its predecessor died); the figures are of the transitions it received; {} cycles were not commanded while no scheduler ran",
+            r.cycles_not_commanded
+        )?;
+    }
+    Ok(())
 }

@@ -85,26 +85,55 @@ fn until_ready(rx: &std::sync::mpsc::Receiver<String>) -> Vec<String> {
     log
 }
 
+/// The flags of a virtual-time run of `cycles` with seed 9 on bus `prefix`, JSON report and
+/// transitions to `csv`.
+fn virtual_run(cycles: u64, prefix: &str, csv: &Path) -> Vec<String> {
+    [
+        "--clock",
+        "virtual",
+        "--cycles",
+        &cycles.to_string(),
+        "--seed",
+        "9",
+        "--prefix",
+        prefix,
+        "--json",
+        "--events",
+        csv.to_str().unwrap(),
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// `camless sim` of the service's default operating point (1500 rpm, load 0.6) with seed 9:
+/// its `--events` CSV, written to `path`.
+fn sim_events(cycles: u64, path: &Path) -> String {
+    ok(&[
+        "sim",
+        "--rpm",
+        "1500",
+        "--load",
+        "0.6",
+        "--cycles",
+        &cycles.to_string(),
+        "--seed",
+        "9",
+        "--events",
+        path.to_str().unwrap(),
+    ]);
+    std::fs::read_to_string(path).unwrap()
+}
+
 #[test]
 fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let up_csv = dir.path().join("up.csv");
     let sim_csv = dir.path().join("sim.csv");
     let p = prefix("eq");
-    let out = ok(&[
-        "up",
-        "--clock",
-        "virtual",
-        "--cycles",
-        "4",
-        "--seed",
-        "9",
-        "--prefix",
-        &p,
-        "--json",
-        "--events",
-        up_csv.to_str().unwrap(),
-    ]);
+    let args = virtual_run(4, &p, &up_csv);
+    let mut with_up = vec!["up"];
+    with_up.extend(args.iter().map(String::as_str));
+    let out = ok(&with_up);
     let report = json(&out);
     has_keys(
         &report,
@@ -119,21 +148,8 @@ fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() 
     assert_eq!(report["missing"], 0, "{out}");
     assert_eq!(report["lost_messages"], 0, "{out}");
     assert_eq!(report["valves"].as_array().unwrap().len(), 16);
-    ok(&[
-        "sim",
-        "--rpm",
-        "1500",
-        "--load",
-        "0.6",
-        "--cycles",
-        "4",
-        "--seed",
-        "9",
-        "--events",
-        sim_csv.to_str().unwrap(),
-    ]);
+    let b = sim_events(4, &sim_csv);
     let a = std::fs::read_to_string(&up_csv).unwrap();
-    let b = std::fs::read_to_string(&sim_csv).unwrap();
     assert_eq!(a.lines().count(), 1 + 16 * 4 * 2);
     assert!(
         a == b,
@@ -289,21 +305,83 @@ fn bad_flags_are_refused_before_anything_starts() {
 }
 
 #[test]
-fn a_dead_scheduler_stops_the_run_with_an_error_and_leaves_nothing() {
+fn a_killed_scheduler_is_replaced_and_the_run_goes_on_with_the_simulation_s_transitions() {
+    let dir = tempfile::tempdir().unwrap();
+    let up_csv = dir.path().join("up.csv");
+    let sim_csv = dir.path().join("sim.csv");
+    let p = prefix("resume");
+    let args = virtual_run(300, &p, &up_csv);
+    let (child, rx) = spawn_up(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut log = until_ready(&rx);
+    // Under way (about 7 times real time: cycle 100 or so), then the scheduler killed outright.
+    std::thread::sleep(Duration::from_millis(1000));
+    let victim = scheduler_pid(child.id()).expect("the scheduler process");
+    kill_hard(victim);
+    let output = child.wait_with_output().unwrap();
+    log.extend(rest(&rx));
+    let log = log.join("\n");
+    assert!(output.status.success(), "{log}");
+    assert!(log.contains("the scheduler died"), "{log}");
+    assert!(log.contains("scheduler resumed"), "{log}");
+    let report = json(&String::from_utf8_lossy(&output.stdout));
+    let resumed = report["resumed_at_cycle"]
+        .as_u64()
+        .expect("resumed_at_cycle");
+    assert!(resumed > 0 && resumed < 300, "{report}");
+    assert_eq!(report["missing"], 0, "{report}");
+    assert_eq!(report["lost_messages"], 0, "{report}");
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+    // The valves went on as if nothing happened: every transition the new scheduler received
+    // is the simulation's, and from the resume on it received all of them.
+    let sim = sim_events(300, &sim_csv);
+    let up = std::fs::read_to_string(&up_csv).unwrap();
+    let (up_head, sim_head) = (up.lines().next(), sim.lines().next());
+    assert_eq!(up_head, sim_head);
+    let cycle_col = sim_head
+        .unwrap()
+        .split(',')
+        .position(|c| c == "cycle")
+        .unwrap();
+    let cycle = |line: &str| {
+        line.split(',')
+            .nth(cycle_col)
+            .unwrap()
+            .parse::<u64>()
+            .unwrap()
+    };
+    let sim_rows: std::collections::HashSet<&str> = sim.lines().skip(1).collect();
+    let up_rows: std::collections::HashSet<&str> = up.lines().skip(1).collect();
+    assert!(up_rows.iter().all(|r| sim_rows.contains(r)));
+    let after: Vec<&&str> = sim_rows.iter().filter(|r| cycle(r) >= resumed).collect();
+    assert_eq!(after.len() as u64, 16 * 2 * (300 - resumed));
+    assert!(after.iter().all(|r| up_rows.contains(**r)));
+}
+
+#[test]
+fn a_scheduler_that_keeps_dying_ends_the_run_with_an_error_and_leaves_nothing() {
     let p = prefix("sched");
-    let (child, rx) = spawn_up(&[
+    let (mut child, rx) = spawn_up(&[
         "--clock", "virtual", "--cycles", "5000", "--prefix", &p, "--json",
     ]);
     let mut log = until_ready(&rx);
-    let victim = scheduler_pid(child.id()).expect("the scheduler process");
-    kill_hard(victim);
+    let launcher = child.id();
+    // Every scheduler killed as soon as it shows up: the launcher replaces three, then gives up.
     let since = Instant::now();
+    let mut killed = Vec::new();
+    while child.try_wait().unwrap().is_none() {
+        assert!(since.elapsed() < Duration::from_secs(30), "{log:?}");
+        if let Some(pid) = scheduler_pid(launcher).filter(|p| !killed.contains(p)) {
+            kill_hard(pid);
+            killed.push(pid);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let output = child.wait_with_output().unwrap();
-    assert!(since.elapsed() < Duration::from_secs(20));
     log.extend(rest(&rx));
     let log = log.join("\n");
     assert_eq!(output.status.code(), Some(1), "{log}");
-    assert!(log.contains("the scheduler died"), "{log}");
+    assert_eq!(killed.len(), 4, "{log}");
+    assert!(log.contains("giving up"), "{log}");
     assert!(log.contains("error: the scheduler failed"), "{log}");
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }

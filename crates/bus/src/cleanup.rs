@@ -78,16 +78,19 @@ pub fn cleanup_stale(prefix: &str) -> Result<Cleanup, CleanupError> {
 }
 
 /// Removes everything of `prefix` once no node of it is alive: the stale resources of dead
-/// nodes, then the global management segment. Returns what [`cleanup_stale`] did; fails
-/// without removing the segment while a node is alive.
+/// nodes, the details of nodes whose process died while creating them (iceoryx2 does not list
+/// a node before its monitor exists, so nothing else removes those), then the global
+/// management segment. Returns what [`cleanup_stale`] did plus the half-made nodes removed;
+/// fails without removing anything more while a node is alive.
 pub fn remove_domain(prefix: &str) -> Result<Cleanup, CleanupError> {
-    let report = cleanup_stale(prefix)?;
+    let mut report = cleanup_stale(prefix)?;
     if report.alive > 0 {
         return Err(CleanupError::InUse {
             prefix: prefix.to_owned(),
             alive: report.alive,
         });
     }
+    report.removed += remove_half_made_nodes(prefix)?;
     let config = iceoryx2_config(&BusConfig {
         prefix: prefix.to_owned(),
         ..BusConfig::default()
@@ -113,6 +116,38 @@ pub fn remove_domain(prefix: &str) -> Result<Cleanup, CleanupError> {
         }
     }
     Ok(report)
+}
+
+/// Node directories under `/tmp/iceoryx2/nodes` that hold files of `prefix` only: nodes whose
+/// process died before iceoryx2 could list them. Called only once no node of the prefix is
+/// alive. Returns how many were removed.
+fn remove_half_made_nodes(prefix: &str) -> Result<usize, CleanupError> {
+    let mut removed = 0;
+    let Ok(dirs) = std::fs::read_dir(Path::new(ICEORYX2_DIR).join("nodes")) else {
+        return Ok(0);
+    };
+    for dir in dirs.flatten().filter(|d| d.path().is_dir()) {
+        let Ok(entries) = std::fs::read_dir(dir.path()) else {
+            continue;
+        };
+        let files: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+        let ours = |p: &PathBuf| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
+        };
+        if files.is_empty() || !files.iter().all(ours) {
+            continue;
+        }
+        for f in &files {
+            std::fs::remove_file(f).map_err(|e| CleanupError::Remove {
+                path: f.clone(),
+                detail: e.to_string(),
+            })?;
+        }
+        let _ = std::fs::remove_dir(dir.path());
+        removed += 1;
+    }
+    Ok(removed)
 }
 
 /// Every file or directory of `prefix` left in /dev/shm and /tmp/iceoryx2 (recursively), sorted.

@@ -110,7 +110,7 @@ pub use msg::{
     TransitionKind, ValveCommand, ValveEvent,
 };
 pub use names::{Delivery, EngineId, Fanout, IdError, Stream, ValveId, MAX_ID_LEN, ROOT};
-pub use seq::{GapCounter, SeqCheck};
+pub use seq::{GapCounter, SenderGaps, SeqCheck};
 pub use transport::{
     BusConfig, ConfigError, CreateError, OpenError, Receiver, RecvError, SendError, Sender, Sent,
     Transport, WaitError, WaitMode, Wake, MAX_PREFIX_LEN,

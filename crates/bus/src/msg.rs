@@ -501,6 +501,9 @@ pub struct Health {
     pub gaps_seen: u64,
     /// Sequence number of the last command (valve) or event (scheduler) received.
     pub last_seq_seen: u64,
+    /// The last engine cycle the valve has a command for, -1 for none (a resumed scheduler
+    /// sends each valve only the cycles after it).
+    pub last_cycle: i64,
     /// Operating-system process id of the sender.
     pub process_id: u32,
     pub valve_index: u32,
@@ -545,6 +548,7 @@ impl Default for Health {
             missed_deadlines: 0,
             gaps_seen: 0,
             last_seq_seen: 0,
+            last_cycle: -1,
             process_id: 0,
             valve_index: 0,
             state: 0,

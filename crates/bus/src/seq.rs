@@ -99,9 +99,76 @@ impl GapCounter {
     }
 }
 
+/// The gaps of a stream whose sender may be replaced: a restarted process (a valve, or a
+/// resumed scheduler) is a new sender whose sequence starts at 1 again. A sequence 1 after
+/// others starts a new count; the gaps of the earlier senders are kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SenderGaps {
+    current: GapCounter,
+    earlier: u64,
+    senders: u64,
+}
+
+impl SenderGaps {
+    /// From sequence 1 ([`GapCounter::new`]), or from the first number seen for a receiver that
+    /// joins a stream under way ([`GapCounter::joining`]).
+    pub const fn new(joining: bool) -> Self {
+        Self {
+            current: if joining {
+                GapCounter::joining()
+            } else {
+                GapCounter::new()
+            },
+            earlier: 0,
+            senders: 0,
+        }
+    }
+
+    /// Records one received sequence number.
+    pub fn observe(&mut self, seq: u64) -> SeqCheck {
+        if seq == 1 && self.current.last_seq().is_some() {
+            self.earlier += self.current.gaps();
+            self.current = GapCounter::new();
+        }
+        if self.current.last_seq().is_none() {
+            self.senders += 1;
+        }
+        self.current.observe(seq)
+    }
+
+    /// Lost and reordered messages over every sender so far.
+    pub fn gaps(&self) -> u64 {
+        self.earlier + self.current.gaps()
+    }
+
+    /// Senders seen (1, plus one per replacement).
+    pub fn senders(&self) -> u64 {
+        self.senders
+    }
+
+    /// The current sender's highest sequence number.
+    pub fn last_seq(&self) -> Option<u64> {
+        self.current.last_seq()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_replaced_sender_starts_a_new_count_and_keeps_the_old_gaps() {
+        let mut g = SenderGaps::new(false);
+        g.observe(1);
+        g.observe(3);
+        assert_eq!(g.gaps(), 1);
+        assert_eq!(g.observe(1), SeqCheck::InOrder);
+        g.observe(2);
+        assert_eq!((g.gaps(), g.senders(), g.last_seq()), (1, 2, Some(2)));
+        let mut joined = SenderGaps::new(true);
+        assert_eq!(joined.observe(40), SeqCheck::InOrder);
+        assert_eq!(joined.gaps(), 0);
+    }
 
     #[test]
     fn counts_gaps_and_reorders() {

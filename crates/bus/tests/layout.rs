@@ -11,7 +11,7 @@ use camless_bus::{
 
 #[test]
 fn wire_version_and_magic() {
-    assert_eq!(WIRE_VERSION, 1);
+    assert_eq!(WIRE_VERSION, 2);
     assert_eq!(MAGIC.to_le_bytes(), *b"CMLB");
     let tags = [
         (MessageKind::CrankState, 1),
@@ -153,7 +153,7 @@ fn sizes_alignments_and_offsets() {
     );
     layout!(
         Health,
-        72,
+        80,
         8,
         [
             header = 0,
@@ -161,10 +161,11 @@ fn sizes_alignments_and_offsets() {
             missed_deadlines = 32,
             gaps_seen = 40,
             last_seq_seen = 48,
-            process_id = 56,
-            valve_index = 60,
-            state = 64,
-            reserved = 65,
+            last_cycle = 56,
+            process_id = 64,
+            valve_index = 68,
+            state = 72,
+            reserved = 73,
         ]
     );
     layout!(Ping, 32, 8, [header = 0, value = 24]);
@@ -251,7 +252,7 @@ fn valve_command_golden_bytes() {
     put!(b, ValveCommand, msg.flags);
     let expected = [
         "434d4c42",         // magic "CMLB"
-        "01000000",         // version 1
+        "02000000",         // version 2
         "02000000",         // kind ValveCommand
         "00000000",         // reserved
         "0700000000000000", // seq 7
@@ -291,7 +292,7 @@ fn epoch_ack_golden_bytes() {
     put!(b, EpochAck, msg.reserved);
     let expected = [
         "434d4c42",
-        "01000000",
+        "02000000",
         "04000000", // kind EpochAck
         "00000000",
         "0900000000000000", // seq 9

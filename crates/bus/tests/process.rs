@@ -225,3 +225,31 @@ fn killed_process_is_cleaned_up() {
         Vec::<std::path::PathBuf>::new()
     );
 }
+
+#[test]
+fn a_node_half_made_when_its_process_died_is_removed_with_the_domain() {
+    // What a process killed while creating its node leaves: the node's details, no monitor
+    // (iceoryx2 does not list such a node). Another prefix's node is not touched.
+    let config = BusConfig::unique("half");
+    let other = BusConfig::unique("other");
+    let nodes = std::path::Path::new("/tmp/iceoryx2/nodes");
+    let make = |prefix: &str, tag: &str| {
+        let dir = nodes.join(format!("{}{tag}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("node dir");
+        let file = dir.join(format!("{prefix}_node.details"));
+        std::fs::write(&file, "name = \"half\"").expect("details");
+        (dir, file)
+    };
+    let (ours, our_file) = make(&config.prefix, "91");
+    let (theirs, their_file) = make(&other.prefix, "92");
+    assert!(leftover_files(&config.prefix).contains(&our_file));
+    remove_domain(&config.prefix).expect("remove domain");
+    assert!(!ours.exists());
+    assert!(their_file.exists());
+    assert_eq!(
+        leftover_files(&config.prefix),
+        Vec::<std::path::PathBuf>::new()
+    );
+    std::fs::remove_file(&their_file).expect("clean up");
+    std::fs::remove_dir(&theirs).expect("clean up");
+}

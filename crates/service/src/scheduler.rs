@@ -14,7 +14,7 @@
 use std::time::{Duration, Instant};
 
 use camless_bus::{
-    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, Transport,
+    CrankState, EpochAck, Health, HealthState, Receiver, Sender, SenderGaps, Stream, Transport,
     ValveCommand, ValveEvent, Wake,
 };
 use camless_engine::{OperatingPoint, Scheduler, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG};
@@ -44,6 +44,10 @@ pub struct SchedulerOptions {
     pub lookahead: Duration,
     /// Period of the status callback after the first (`None`: only the first, at the start).
     pub status_period: Option<Duration>,
+    /// Take over a run under way from a scheduler that died: the engine's time and each
+    /// valve's last commanded cycle come from the valves' heartbeats, and each valve is sent
+    /// only the cycles after its last.
+    pub resume: bool,
 }
 
 impl Default for SchedulerOptions {
@@ -56,9 +60,14 @@ impl Default for SchedulerOptions {
             lookahead_cycles: 2,
             lookahead: Duration::from_millis(150),
             status_period: Some(Duration::from_secs(1)),
+            resume: false,
         }
     }
 }
+
+/// How long a resumed scheduler listens for the heartbeats of the valves under way before it
+/// takes over without the ones not heard (they beat every 250 ms).
+const RESUME_LISTEN: Duration = Duration::from_millis(600);
 
 /// One valve, as the scheduler saw it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -116,6 +125,11 @@ pub struct ServiceReport {
     pub lost_messages: u64,
     pub missed_deadlines: u64,
     pub restarts: u64,
+    /// The cycle this scheduler took the run over at (`None`: it ran it from the start). Its
+    /// figures cover the transitions it received, from then on.
+    pub resumed_at_cycle: Option<u64>,
+    /// Resumed in real time: cycles no valve was commanded for while no scheduler ran.
+    pub cycles_not_commanded: u64,
     /// Every transition received, in valve order then time (not serialised with the report).
     #[serde(skip)]
     pub events: Vec<EventRecord>,
@@ -140,11 +154,16 @@ struct Valve<T: Transport> {
     state: Option<HealthState>,
     name: String,
     kind: ValveKind,
-    /// Sequence check of the event stream of the valve's current process; a restarted process
-    /// is a new sender, whose sequence starts at 1 again.
-    event_seq: GapCounter,
-    /// Losses and reorderings of earlier processes' event streams.
-    earlier_event_gaps: u64,
+    /// Sequence check of the event stream (a restarted valve process is a new sender).
+    event_seq: SenderGaps,
+    /// The last cycle the valve says it has a command for (its heartbeats; -1: none).
+    last_cycle: i64,
+    /// The valve's last heartbeat: its engine time then, and when it was read.
+    heartbeat: Option<(f64, Instant)>,
+    /// The first cycle this scheduler commanded the valve for: transitions of earlier cycles
+    /// (a predecessor's commands, flown after a resume) are received but not counted against
+    /// what this scheduler commanded.
+    first_own_cycle: Option<u64>,
 }
 
 /// Runs the scheduler of `spec` until its cycles are done (virtual time, or real time without a
@@ -183,15 +202,24 @@ pub fn run_scheduler<T: Transport>(
             state: None,
             name: vid.as_str().to_string(),
             kind: kind.kind,
-            event_seq: GapCounter::new(),
-            earlier_event_gaps: 0,
+            event_seq: SenderGaps::new(options.resume),
+            last_cycle: -1,
+            heartbeat: None,
+            first_own_cycle: None,
         });
     }
     let names: Vec<String> = ids.iter().map(|v| v.as_str().to_string()).collect();
 
-    // Every valve announces itself once its receivers exist.
+    // Every valve announces itself once its receivers exist. A resumed scheduler listens to
+    // the heartbeats of the valves of the run under way for a while (they beat every 250 ms);
+    // one that is not heard (restarting itself) is sent every cycle from the resume on and
+    // drops what it already has.
     let started = Instant::now();
     while valves.iter().any(|v| !v.announced) {
+        if options.resume && started.elapsed() > RESUME_LISTEN && valves.iter().any(|v| v.announced)
+        {
+            break;
+        }
         if started.elapsed() > options.ready_timeout {
             let missing: Vec<&str> = valves
                 .iter()
@@ -220,9 +248,40 @@ pub fn run_scheduler<T: Transport>(
         load: spec.op.load,
     };
     let crank = spec.crank()?;
-    let wall = Instant::now();
+    // Where this scheduler starts: at cycle 0 and engine time 0, or, resumed, at the first
+    // cycle some valve has no command for and at the engine time the valves keep (the
+    // freshest heartbeat: each lags by the time it waited to be read, none leads).
+    let heard = valves.iter().filter(|v| v.announced);
+    let (first_cycle, engine_start_s) = if options.resume {
+        let first = heard
+            .clone()
+            .map(|v| v.last_cycle + 1)
+            .min()
+            .unwrap_or(0)
+            .max(0) as u64;
+        let now_s = match spec.clock {
+            Clock::Virtual => crank.time_at(CYCLE_DEG * first as f64),
+            Clock::Real => heard
+                .filter_map(|v| v.heartbeat)
+                .map(|(t, read)| t + read.elapsed().as_secs_f64())
+                .fold(0.0, f64::max),
+        };
+        (first, now_s)
+    } else {
+        (0, 0.0)
+    };
+    let resumed_at_cycle = options.resume.then_some(first_cycle);
+    let mut cycles_not_commanded = 0;
+    let own_start = Instant::now();
+    // Engine time is `wall.elapsed()` in real time.
+    let wall = own_start
+        .checked_sub(Duration::from_secs_f64(match spec.clock {
+            Clock::Real => engine_start_s,
+            Clock::Virtual => 0.0,
+        }))
+        .unwrap_or(own_start);
     let mut last_status = Instant::now();
-    let mut planned = 0;
+    let mut planned = first_cycle;
     let crank_state = |c: u64, flags: u32, grant: f64| CrankState {
         time_s: crank.time_at(CYCLE_DEG * c as f64),
         angle_deg: CYCLE_DEG * c as f64,
@@ -235,7 +294,7 @@ pub fn run_scheduler<T: Transport>(
 
     match spec.clock {
         Clock::Virtual => {
-            for c in 0..spec.op.cycles {
+            for c in first_cycle..spec.op.cycles {
                 let plan = scheduler.plan_cycle(c, point)?;
                 planned = c + 1;
                 for cmd in &plan.commands {
@@ -274,9 +333,22 @@ pub fn run_scheduler<T: Transport>(
                 let cycle_now = (angle / CYCLE_DEG).floor().max(0.0) as u64;
                 let done =
                     planned >= spec.op.cycles && now_s >= crank.time_at(CYCLE_DEG * planned as f64);
-                let timed_out = options.duration.is_some_and(|d| wall.elapsed() >= d);
+                // The duration is engine time: a resumed scheduler ends the run when the first
+                // would have.
+                let timed_out = options.duration.is_some_and(|d| now_s >= d.as_secs_f64());
                 if done || timed_out {
                     break;
+                }
+                // Resumed after an outage: a cycle that starts sooner than the lookahead is
+                // not commanded (its events would come too late to be flown on time; and this
+                // clock may lag the valves' by the time a heartbeat waited to be read).
+                while options.resume
+                    && planned < spec.op.cycles
+                    && crank.time_at(CYCLE_DEG * planned as f64)
+                        < now_s + options.lookahead.as_secs_f64()
+                {
+                    cycles_not_commanded += 1;
+                    planned += 1;
                 }
                 while planned < spec.op.cycles && planned <= cycle_now + lookahead_cycles {
                     let plan = scheduler.plan_cycle(planned, point)?;
@@ -326,10 +398,11 @@ pub fn run_scheduler<T: Transport>(
         }
     }
     drain(&mut valves, &names, f64::NEG_INFINITY)?;
-    let wall_s = wall.elapsed().as_secs_f64();
+    // What this scheduler ran: its own wall time, and the engine time it covered.
+    let wall_s = own_start.elapsed().as_secs_f64();
     let engine_s = match spec.clock {
-        Clock::Virtual => crank.time_at(CYCLE_DEG * planned as f64),
-        Clock::Real => wall_s,
+        Clock::Virtual => crank.time_at(CYCLE_DEG * planned as f64) - engine_start_s,
+        Clock::Real => wall.elapsed().as_secs_f64() - engine_start_s,
     };
 
     let diagnostics = scheduler.diagnostics();
@@ -357,6 +430,8 @@ pub fn run_scheduler<T: Transport>(
         lost_messages: list.iter().map(|v| v.event_gaps + v.valve_gaps).sum(),
         missed_deadlines: list.iter().map(|v| v.missed_deadlines).sum(),
         restarts: list.iter().map(|v| v.processes.saturating_sub(1)).sum(),
+        resumed_at_cycle,
+        cycles_not_commanded,
         valves: list,
         events,
     })
@@ -365,6 +440,11 @@ pub fn run_scheduler<T: Transport>(
 /// Sends one command; a valve whose buffer stays full (its process is gone) is taken as down,
 /// and the transitions count as commanded (and so as missing, unless they arrive).
 fn send_command<T: Transport>(valve: &mut Valve<T>, cmd: &camless_engine::ValveCommand) {
+    // A resumed scheduler: the valve has this cycle from the one before.
+    if (cmd.cycle as i64) <= valve.last_cycle {
+        return;
+    }
+    valve.first_own_cycle.get_or_insert(cmd.cycle);
     valve.commanded += 2;
     valve.sent_open_deg.push(cmd.open_deg);
     if valve.commands.send(command_message(cmd)).is_err() {
@@ -428,12 +508,7 @@ fn drain<T: Transport>(
 ) -> Result<(), ServiceError> {
     for (k, v) in valves.iter_mut().enumerate() {
         while let Some(e) = v.events.try_recv()? {
-            let seq = e.header.seq;
-            if seq == 1 && v.event_seq.last_seq().is_some() {
-                v.earlier_event_gaps += v.event_seq.lost() + v.event_seq.reordered();
-                v.event_seq = GapCounter::new();
-            }
-            v.event_seq.observe(seq);
+            v.event_seq.observe(e.header.seq);
             v.records.push(event_record(&e, &names[k])?);
         }
         while let Some(a) = v.acks.try_recv()? {
@@ -450,6 +525,8 @@ fn drain<T: Transport>(
             v.announced = true;
             v.up = true;
             v.state = Some(state);
+            v.last_cycle = v.last_cycle.max(h.last_cycle);
+            v.heartbeat = Some((h.heartbeat_s, Instant::now()));
             v.missed_deadlines = v.missed_deadlines.max(h.missed_deadlines);
             v.valve_gaps = v.valve_gaps.max(h.gaps_seen);
         }
@@ -469,7 +546,8 @@ fn statuses<T: Transport>(
         .enumerate()
         .map(|(k, v)| {
             let refs: Vec<&EventRecord> = v.records.iter().collect();
-            let reported = v.records.len() as u64;
+            let own = v.first_own_cycle.unwrap_or(u64::MAX);
+            let reported = v.records.iter().filter(|r| r.cycle >= own).count() as u64;
             ValveStatus {
                 index: k,
                 valve: v.name.clone(),
@@ -488,7 +566,7 @@ fn statuses<T: Transport>(
                 },
                 processes: v.pids.len() as u64,
                 down_epochs: v.down_epochs,
-                event_gaps: v.earlier_event_gaps + v.event_seq.lost() + v.event_seq.reordered(),
+                event_gaps: v.event_seq.gaps(),
                 valve_gaps: v.valve_gaps,
                 missed_deadlines: v.missed_deadlines,
                 state: v.state.map_or("unknown", state_name).to_string(),

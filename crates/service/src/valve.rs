@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use camless_bus::{
-    CrankState, EpochAck, GapCounter, Health, HealthState, Receiver, Sender, Stream, TraceBatch,
+    CrankState, EpochAck, Health, HealthState, Receiver, Sender, SenderGaps, Stream, TraceBatch,
     TraceSample as BusTraceSample, Transport, ValveCommand, ValveEvent, Wake,
 };
 use camless_engine::{Blowdown, OperatingPoint, Scheduler, ValveTiming};
@@ -50,7 +50,7 @@ impl Default for ValveOptions {
     fn default() -> Self {
         Self {
             restarted: false,
-            heartbeat: Duration::from_secs(1),
+            heartbeat: Duration::from_millis(250),
             lead: Duration::from_millis(15),
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
@@ -78,6 +78,8 @@ pub struct ValveSummary {
     pub worst_lateness_at_s: f64,
     /// Messages lost or reordered on the crank and command streams.
     pub gaps: u64,
+    /// Commands for a cycle the valve already had (a resumed scheduler's), dropped.
+    pub duplicates: u64,
     /// Start-up from neutral after a restart [s].
     pub start_up_s: Option<f64>,
     /// The scheduler stopped the run (rather than a signal or an orphan timeout).
@@ -117,11 +119,14 @@ struct State {
     summary: ValveSummary,
     health_state: HealthState,
     last_command_seq: u64,
+    /// The last cycle a command was received for: a resumed scheduler sends the cycles after
+    /// the one each valve reports, and anything not newer is a duplicate, dropped.
+    last_cycle: Option<u64>,
     /// Sequence checks of the crank and command streams: from sequence 1 for a valve there
     /// from the start, from the first message seen for a restarted one (it joins streams
-    /// already under way).
-    crank_seq: GapCounter,
-    command_seq: GapCounter,
+    /// already under way); a resumed scheduler is a new sender, from 1 again.
+    crank_seq: SenderGaps,
+    command_seq: SenderGaps,
 }
 
 /// Runs valve `index` of `spec` until the scheduler stops the run, a termination signal, or
@@ -167,8 +172,9 @@ pub fn run_valve<T: Transport>(
         summary: ValveSummary::default(),
         health_state: HealthState::Starting,
         last_command_seq: 0,
-        crank_seq: joining_if(options.restarted),
-        command_seq: joining_if(options.restarted),
+        last_cycle: None,
+        crank_seq: SenderGaps::new(options.restarted),
+        command_seq: SenderGaps::new(options.restarted),
     };
     // The controller design takes a while: make it before announcing the valve, for the gas
     // force the valve expects from its own plan of the first cycles. The first command decides;
@@ -409,14 +415,6 @@ fn drive<T: Transport, A: ValveActuator>(
     Ok(st.summary)
 }
 
-fn joining_if(restarted: bool) -> GapCounter {
-    if restarted {
-        GapCounter::joining()
-    } else {
-        GapCounter::new()
-    }
-}
-
 /// The blowdown of the valve's first planned event (the scheduler's plan of the first cycles,
 /// made here as the scheduler makes it), `None` for an intake valve or none planned.
 fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, ServiceError> {
@@ -493,10 +491,7 @@ impl State {
         if n > 0 {
             self.last_heard = Instant::now();
         }
-        self.summary.gaps = self.crank_seq.lost()
-            + self.crank_seq.reordered()
-            + self.command_seq.lost()
-            + self.command_seq.reordered();
+        self.summary.gaps = self.crank_seq.gaps() + self.command_seq.gaps();
         Ok(n)
     }
 
@@ -517,6 +512,11 @@ impl State {
                     got: targets.valve_index,
                 });
             }
+            if self.last_cycle.is_some_and(|last| cmd.cycle <= last) {
+                self.summary.duplicates += 1;
+                continue;
+            }
+            self.last_cycle = Some(cmd.cycle);
             if !cmd.flies() {
                 continue;
             }
@@ -603,6 +603,7 @@ impl State {
             missed_deadlines: self.summary.missed_deadlines,
             gaps_seen: self.summary.gaps,
             last_seq_seen: self.last_command_seq,
+            last_cycle: self.last_cycle.map_or(-1, |c| c as i64),
             process_id: std::process::id(),
             valve_index: self.index as u32,
             ..Health::default()
