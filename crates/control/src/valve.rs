@@ -52,6 +52,11 @@ pub struct LqSettings {
     pub pace_mark_m: f64,
     /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
     pub capture_velocity_mps: f64,
+    /// Closer to the seat than this, the catching flux is not let fall below the flux at which
+    /// the model's magnet balances its springs [m]: a flight braked by taking the flux away
+    /// (one faster than planned, an exhaust valve the blowdown pushed less than expected)
+    /// would touch without the force to stay, and bounce.
+    pub floor_gap_m: f64,
     pub observer: ObserverGains,
     /// Learn the feedforward from cycle to cycle.
     pub learning: bool,
@@ -82,6 +87,7 @@ impl Default for LqSettings {
             switch_gap_m: 0.5e-3,
             pace_mark_m: 2.0e-3,
             capture_velocity_mps: 0.2,
+            floor_gap_m: 45e-6,
             observer: ObserverGains::default(),
             learning: false,
             learning_window_m: 1.0e-3,
@@ -903,6 +909,17 @@ impl ValveController {
         let e_v = if self.motion_seen { v_hat - v_ref } else { 0.0 };
         let mut u =
             r_coil * i_hat + slope * v_hat.max(0.0) - gains.k[2] * e_flux - gains.k[1] * e_v;
+        if self.motion_seen && gap_hat < settings.floor_gap_m {
+            let mag = &self.model.magnet;
+            let springs = 2.0 * self.model.mechanical.spring_n_per_m * s_hat.min(z0);
+            let floor_wb = crate::observer::flux_of_current(
+                mag,
+                gap_hat,
+                crate::reference::current_for_force(mag, gap_hat.max(0.0), springs),
+            );
+            let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - est.flux(to));
+            u = u.max(u_floor);
+        }
         if near && self.motion_seen && v_hat < settings.capture_velocity_mps {
             if !self.flight.arrived && gap_hat > CAPTURE_COUNTS_GAP_M {
                 self.flight.captured = true;

@@ -51,6 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
+                "floor_um" => s.floor_gap_m = v * 1e-6,
                 "switch_mm" => s.switch_gap_m = v * 1e-3,
                 "near_v" => s.near.velocity_mps = *v,
                 "near_i" => s.near.current_a = *v,

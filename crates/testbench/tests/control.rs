@@ -94,3 +94,27 @@ fn a_gas_force_the_controller_is_told_about_is_planned_for() {
     assert_eq!(touched(&unseen), 0);
     assert_eq!(touched(&told), 10);
 }
+
+#[test]
+fn the_flux_floor_keeps_a_fast_touch_on_the_seat() {
+    // Run 132 of the paper scenario (springs 3.6 % soft, F_max 4.3 % low) arrives fast; the
+    // feedback takes the flux away to brake it. Without the floor near the seat it touches at
+    // about 0.5 m/s without the force to stay and bounces off.
+    let scenario = Scenario::paper();
+    let run = |floor_gap_m: f64| {
+        let mut config = ControllerChoice::Lq.config();
+        if let camless_control::ControllerKind::Lq(s) = &mut config.kind {
+            s.floor_gap_m = floor_gap_m;
+        }
+        Testbench::with_config(&scenario, ControllerChoice::Lq, config)
+            .unwrap()
+            .run(132, &RunOptions::default())
+            .unwrap()
+            .outcome
+    };
+    let without = run(0.0);
+    assert!(without.failures.bounce, "{without:?}");
+    let with = run(camless_control::LqSettings::default().floor_gap_m);
+    assert!(!with.failures.any(), "{with:?}");
+    assert!(with.contact_velocity_mps.unwrap() > 0.4, "{with:?}");
+}
