@@ -78,10 +78,10 @@ pub fn cleanup_stale(prefix: &str) -> Result<Cleanup, CleanupError> {
 }
 
 /// Removes everything of `prefix` once no node of it is alive: the stale resources of dead
-/// nodes, the details of nodes whose process died while creating them (iceoryx2 does not list
-/// a node before its monitor exists, so nothing else removes those), then the global
-/// management segment. Returns what [`cleanup_stale`] did plus the half-made nodes removed;
-/// fails without removing anything more while a node is alive.
+/// nodes, the global management segment, then the node files of processes that died while
+/// creating their node (iceoryx2 does not list those, so nothing else removes them). Returns
+/// what [`cleanup_stale`] did, with those files counted as removed; fails without removing
+/// anything more while a node is alive.
 pub fn remove_domain(prefix: &str) -> Result<Cleanup, CleanupError> {
     let mut report = cleanup_stale(prefix)?;
     if report.alive > 0 {
@@ -90,16 +90,13 @@ pub fn remove_domain(prefix: &str) -> Result<Cleanup, CleanupError> {
             alive: report.alive,
         });
     }
-    report.removed += remove_half_made_nodes(prefix)?;
+
     let config = iceoryx2_config(&BusConfig {
         prefix: prefix.to_owned(),
         ..BusConfig::default()
     })?;
     let suffix = config.global.node.global_mgmt_suffix.to_string();
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
-        return Ok(report);
-    };
-    for entry in entries.flatten() {
+    for entry in std::fs::read_dir(SHM_DIR).into_iter().flatten().flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
         if name.starts_with(prefix) && name.ends_with(&suffix) {
             let path = entry.path();
@@ -115,39 +112,33 @@ pub fn remove_domain(prefix: &str) -> Result<Cleanup, CleanupError> {
             }
         }
     }
+    report.removed += remove_half_made_nodes(prefix)?;
     Ok(report)
 }
 
-/// Node directories under `/tmp/iceoryx2/nodes` that hold files of `prefix` only: nodes whose
-/// process died before iceoryx2 could list them. Called only once no node of the prefix is
-/// alive. Returns how many were removed.
+/// The node files of `prefix` left once iceoryx2 has cleaned up: those of nodes whose process
+/// died while creating them (a monitor without details, or details in a node directory of
+/// their own), which iceoryx2 does not list. Only `/tmp/iceoryx2/nodes` is touched, so a
+/// service or segment left behind still shows in [`leftover_files`]. Called only once no node
+/// of the prefix is alive. Returns how many files were removed; a node directory left empty
+/// goes too.
 fn remove_half_made_nodes(prefix: &str) -> Result<usize, CleanupError> {
-    let mut removed = 0;
-    let Ok(dirs) = std::fs::read_dir(Path::new(ICEORYX2_DIR).join("nodes")) else {
-        return Ok(0);
-    };
-    for dir in dirs.flatten().filter(|d| d.path().is_dir()) {
-        let Ok(entries) = std::fs::read_dir(dir.path()) else {
-            continue;
-        };
-        let files: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
-        let ours = |p: &PathBuf| {
-            p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
-        };
-        if files.is_empty() || !files.iter().all(ours) {
-            continue;
+    let nodes = Path::new(ICEORYX2_DIR).join("nodes");
+    let files: Vec<PathBuf> = leftover_files(prefix)
+        .into_iter()
+        .filter(|f| f.starts_with(&nodes) && !f.is_dir())
+        .collect();
+    for f in &files {
+        std::fs::remove_file(f).map_err(|e| CleanupError::Remove {
+            path: f.clone(),
+            detail: e.to_string(),
+        })?;
+        if let Some(dir) = f.parent().filter(|d| *d != nodes) {
+            // Fails (and is left) unless empty.
+            let _ = std::fs::remove_dir(dir);
         }
-        for f in &files {
-            std::fs::remove_file(f).map_err(|e| CleanupError::Remove {
-                path: f.clone(),
-                detail: e.to_string(),
-            })?;
-        }
-        let _ = std::fs::remove_dir(dir.path());
-        removed += 1;
     }
-    Ok(removed)
+    Ok(files.len())
 }
 
 /// Every file or directory of `prefix` left in /dev/shm and /tmp/iceoryx2 (recursively), sorted.

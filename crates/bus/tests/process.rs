@@ -242,9 +242,14 @@ fn a_node_half_made_when_its_process_died_is_removed_with_the_domain() {
     };
     let (ours, our_file) = make(&config.prefix, "91");
     let (theirs, their_file) = make(&other.prefix, "92");
+    // Or killed after the monitor and before the details: the monitor's files in `nodes`.
+    let monitor = nodes.join(format!("{}93.node_monitor", config.prefix));
+    std::fs::write(&monitor, "").expect("monitor");
     assert!(leftover_files(&config.prefix).contains(&our_file));
     remove_domain(&config.prefix).expect("remove domain");
     assert!(!ours.exists());
+    assert!(!monitor.exists());
+    assert!(nodes.exists());
     assert!(their_file.exists());
     assert_eq!(
         leftover_files(&config.prefix),
