@@ -606,8 +606,12 @@ impl ValveController {
     /// One control sample.
     pub fn step(&mut self, m: &Measurement) -> CoilCommand {
         let dt = self.dt();
+        // The observer runs where its estimate is used: in flight (and the release before it)
+        // and in the start-up. Holding, landing and recovery work from the measurements, and
+        // the next release or start-up resets the observer.
         let starting = matches!(self.phase, Phase::StartingUp { .. });
-        if starting || (self.design.is_some() && !matches!(self.phase, Phase::Holding { .. })) {
+        let flying = matches!(self.phase, Phase::Releasing { .. } | Phase::Flight { .. });
+        if starting || (self.design.is_some() && flying) {
             let (vu, vl) = self.applied_voltages();
             let currents = Some((m.current_upper_a, m.current_lower_a));
             self.observer.update(vu, vl, m.position_m, currents, dt);
