@@ -385,3 +385,36 @@ fn a_scheduler_that_keeps_dying_ends_the_run_with_an_error_and_leaves_nothing() 
     assert!(log.contains("error: the scheduler failed"), "{log}");
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
+
+#[test]
+fn a_killed_scheduler_is_replaced_in_real_time_on_the_valves_clock() {
+    let p = prefix("rtresume");
+    let (child, rx) = spawn_up(&["--duration", "6", "--prefix", &p, "--json"]);
+    let mut log = until_ready(&rx);
+    std::thread::sleep(Duration::from_millis(2000));
+    let victim = scheduler_pid(child.id()).expect("the scheduler process");
+    kill_hard(victim);
+    let output = child.wait_with_output().unwrap();
+    log.extend(rest(&rx));
+    let log = log.join("\n");
+    assert!(output.status.success(), "{log}");
+    assert!(log.contains("scheduler resumed"), "{log}");
+    let report = json(&String::from_utf8_lossy(&output.stdout));
+    // The new scheduler took the engine's time from the valves: it resumed at a cycle of the
+    // run under way (1500 rpm: 12.5 cycles a second, killed after about 2 s) and ended the
+    // run at the first one's 6 s of engine time.
+    let resumed = report["resumed_at_cycle"]
+        .as_u64()
+        .expect("resumed_at_cycle");
+    assert!((15..60).contains(&resumed), "{report}");
+    let planned = report["cycles"].as_u64().unwrap();
+    assert!((70..=80).contains(&planned), "{report}");
+    // What it commanded all arrived; the cycles that began while no scheduler ran are said.
+    assert_eq!(report["missing"], 0, "{report}");
+    assert_eq!(report["lost_messages"], 0, "{report}");
+    assert!(
+        report["cycles_not_commanded"].as_u64().unwrap() < 20,
+        "{report}"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
