@@ -253,12 +253,14 @@ pub fn run_scheduler<T: Transport>(
     // freshest heartbeat: each lags by the time it waited to be read, none leads).
     let heard = valves.iter().filter(|v| v.announced);
     let (first_cycle, engine_start_s) = if options.resume {
+        // A valve with no command yet (a restarted process that has not been sent one) gets
+        // everything from there on; it does not take the resume back to cycle 0.
         let first = heard
             .clone()
+            .filter(|v| v.last_cycle >= 0)
             .map(|v| v.last_cycle + 1)
             .min()
-            .unwrap_or(0)
-            .max(0) as u64;
+            .unwrap_or(0) as u64;
         let now_s = match spec.clock {
             Clock::Virtual => crank.time_at(CYCLE_DEG * first as f64),
             Clock::Real => heard
