@@ -226,6 +226,15 @@ impl FluxSchedule {
     }
 }
 
+/// Longest flight (departure to touch) a plan may take [s]: about 2.5 times the springs' free
+/// half period; a longer one is a stall and creep just off the seat.
+const MAX_PLANNED_FLIGHT_S: f64 = 7.5e-3;
+/// A plan that creeps asks for this much harder a landing next, than it asked and than the
+/// creep touched with [factor].
+const PLAN_CONTACT_STEP: f64 = 1.1;
+/// Hardest landing a plan asks for to fly instead of creeping [m/s].
+const MAX_PLAN_CONTACT_MPS: f64 = 1.0;
+
 /// Highest coasting flux the bisection tries, as a multiple of the touch flux.
 const MAX_COAST_OVER_TOUCH: f64 = 2.5;
 
@@ -451,27 +460,47 @@ impl Reference {
             boost_gap_mm: plan.boost_gap_m * 1e3,
             v_land: plan.contact_velocity_mps,
         };
-        // Bisection on the coasting flux: more flux lands harder (or at all).
-        let lands_too_hard =
-            |coast: f64| match fly(model, to, plan, &schedule(coast), flux_loop, false).0 {
-                Some((_, v)) => v > plan.contact_velocity_mps,
-                None => false,
-            };
-        // Above the touch flux too: against a gas force the magnet must pull harder in flight
+        // Bisection on the coasting flux: more flux lands harder (or at all). The flux starts
+        // above the touch flux too: against a gas force the magnet must pull harder in flight
         // than it needs to hold, and the schedule then falls to the touch flux near the seat.
-        let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
-        if !lands_too_hard(hi) {
-            return Err(infeasible);
-        }
-        for _ in 0..40 {
-            let mid = 0.5 * (lo + hi);
-            if lands_too_hard(mid) {
-                hi = mid;
-            } else {
-                lo = mid;
+        let softest = |target: f64| -> Result<f64, ReferenceError> {
+            let lands_too_hard =
+                |coast: f64| match fly(model, to, plan, &schedule(coast), flux_loop, false).0 {
+                    Some((_, v)) => v > target,
+                    None => false,
+                };
+            let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
+            if !lands_too_hard(hi) {
+                return Err(infeasible.clone());
             }
-        }
-        let coast = hi;
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if lands_too_hard(mid) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            Ok(hi)
+        };
+        // The softest landing that is still a flight. Against a gas force the contact velocity
+        // asked for may lie past the edge where the model stalls just off the seat: the plan
+        // found there creeps in over many milliseconds (20 ms against the engine's blowdown),
+        // a reference the feedback brakes the real flight towards. Then the plan asks for a
+        // harder landing, step by step, until it flies.
+        // A creep touches at about the speed the edge gives, so the next target starts above
+        // that.
+        let mut target = plan.contact_velocity_mps;
+        let coast = loop {
+            let coast = softest(target)?;
+            let touch = fly(model, to, plan, &schedule(coast), flux_loop, false).0;
+            match touch {
+                Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
+                    target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
+                }
+                _ => break coast,
+            }
+        };
         let (touch, depart, trace) = fly(model, to, plan, &schedule(coast), flux_loop, true);
         let (t_touch, v_touch) = touch.ok_or(infeasible)?;
         let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
