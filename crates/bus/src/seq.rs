@@ -106,7 +106,6 @@ impl GapCounter {
 pub struct SenderGaps {
     current: GapCounter,
     earlier: u64,
-    senders: u64,
 }
 
 impl SenderGaps {
@@ -120,7 +119,6 @@ impl SenderGaps {
                 GapCounter::new()
             },
             earlier: 0,
-            senders: 0,
         }
     }
 
@@ -130,25 +128,12 @@ impl SenderGaps {
             self.earlier += self.current.gaps();
             self.current = GapCounter::new();
         }
-        if self.current.last_seq().is_none() {
-            self.senders += 1;
-        }
         self.current.observe(seq)
     }
 
     /// Lost and reordered messages over every sender so far.
     pub fn gaps(&self) -> u64 {
         self.earlier + self.current.gaps()
-    }
-
-    /// Senders seen (1, plus one per replacement).
-    pub fn senders(&self) -> u64 {
-        self.senders
-    }
-
-    /// The current sender's highest sequence number.
-    pub fn last_seq(&self) -> Option<u64> {
-        self.current.last_seq()
     }
 }
 
@@ -163,8 +148,9 @@ mod tests {
         g.observe(3);
         assert_eq!(g.gaps(), 1);
         assert_eq!(g.observe(1), SeqCheck::InOrder);
-        g.observe(2);
-        assert_eq!((g.gaps(), g.senders(), g.last_seq()), (1, 2, Some(2)));
+        g.observe(3);
+        // The new sender lost its sequence 2; the old one's loss stays counted.
+        assert_eq!(g.gaps(), 2);
         let mut joined = SenderGaps::new(true);
         assert_eq!(joined.observe(40), SeqCheck::InOrder);
         assert_eq!(joined.gaps(), 0);

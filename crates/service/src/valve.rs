@@ -78,8 +78,6 @@ pub struct ValveSummary {
     pub worst_lateness_at_s: f64,
     /// Messages lost or reordered on the crank and command streams.
     pub gaps: u64,
-    /// Commands for a cycle the valve already had (a resumed scheduler's), dropped.
-    pub duplicates: u64,
     /// Start-up from neutral after a restart [s].
     pub start_up_s: Option<f64>,
     /// The scheduler stopped the run (rather than a signal or an orphan timeout).
@@ -244,11 +242,6 @@ pub trait ValveActuator {
     /// The loop of the last transition, when the actuator records it.
     fn last_trace(&self) -> Option<&TransitionTrace> {
         None
-    }
-    /// Opening then closing.
-    fn fly(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> [EventRecord; 2] {
-        let opening = self.open(event);
-        [opening, self.close(event, next)]
     }
 }
 
@@ -495,8 +488,6 @@ impl State {
         Ok(n)
     }
 
-    /// Sends a transition, then its trace (if recorded) in batches. The trace is telemetry: a
-    /// full receiver drops batches (counted by the sender), never the event.
     /// Queues every waiting command the valve flies (the first one's gas force sets its
     /// world); returns how many were taken.
     fn take_commands<T: Transport>(&mut self, ports: &mut Ports<T>) -> Result<usize, ServiceError> {
@@ -512,8 +503,8 @@ impl State {
                     got: targets.valve_index,
                 });
             }
+            // A resumed scheduler's command for a cycle the valve already has.
             if self.last_cycle.is_some_and(|last| cmd.cycle <= last) {
-                self.summary.duplicates += 1;
                 continue;
             }
             self.last_cycle = Some(cmd.cycle);
@@ -529,6 +520,8 @@ impl State {
         Ok(n)
     }
 
+    /// Sends a transition, then its trace (if recorded) in batches. The trace is telemetry: a
+    /// full receiver drops batches (counted by the sender), never the event.
     fn report<T: Transport>(
         &mut self,
         ports: &mut Ports<T>,

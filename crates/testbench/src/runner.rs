@@ -509,31 +509,6 @@ impl<'a> Session<'a> {
         self.transition_commanded(hold_end, setup.window_ms * 1e-3, trace, None)
     }
 
-    /// A transition to the other seat commanded at the first controller sample at or after
-    /// `command_s` (an engine's scheduler decides when), measured over `window_s` after the
-    /// command. Nothing waits for a failed earlier transition: the valve is where it is.
-    pub fn transition_at(&mut self, command_s: f64, window_s: f64) -> TransitionOutcome {
-        self.transition_at_traced(command_s, window_s, None)
-    }
-
-    /// [`Session::transition_at`], recording the loop into `trace` from 0.5 ms before the
-    /// command to the window end. The same result as without: a trace only observes.
-    pub fn transition_at_traced(
-        &mut self,
-        command_s: f64,
-        window_s: f64,
-        trace: Option<&mut TransitionTrace>,
-    ) -> TransitionOutcome {
-        if let (Phase::Holding { seat }, Contact::Seated(s)) =
-            (self.ctrl.phase(), self.plant.state.contact)
-        {
-            if seat == s {
-                self.seat = seat;
-            }
-        }
-        self.transition_commanded(command_s, window_s, trace, None)
-    }
-
     /// A transition onto `target`, commanded at the first controller sample at or after
     /// `command_s` and measured over `window_s` (an engine's valve side: open means the lower
     /// seat, closed the upper). If at that sample the valve already rests on `target` (an
