@@ -412,6 +412,14 @@ impl Scenario {
     }
 
     fn validate_gas(&self) -> Result<(), ScenarioError> {
+        if self.model_gas.blowdown.is_some() {
+            return Err(ScenarioError::Inconsistent {
+                what: "model_gas".to_string(),
+                detail: "a blowdown is for the plant's gas only; tell the controller a constant \
+                         or a profile"
+                    .to_string(),
+            });
+        }
         self.validate_gas_table(&self.gas, "gas", 64)?;
         self.validate_gas_table(&self.model_gas, "model_gas", 8)
     }
@@ -424,16 +432,10 @@ impl Scenario {
     ) -> Result<(), ScenarioError> {
         const MAX_N: f64 = 2000.0;
         if let Some(b) = g.blowdown {
-            if max_points < 64 || g.force_n.is_some() || g.profile.is_some() {
+            if g.force_n.is_some() || g.profile.is_some() {
                 return Err(ScenarioError::Inconsistent {
                     what: name.to_string(),
-                    detail: if max_points < 64 {
-                        "a blowdown is for the plant's gas only; tell the controller a constant \
-                         or a profile"
-                            .to_string()
-                    } else {
-                        "give exactly one of force_n, profile or blowdown".to_string()
-                    },
+                    detail: "give exactly one of force_n, profile or blowdown".to_string(),
                 });
             }
             check(
