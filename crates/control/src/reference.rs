@@ -178,6 +178,12 @@ pub enum ReferenceError {
     TooWeak { needed_n: f64, max_n: f64 },
 }
 
+/// The flux linkage at which the coil pulls with `force` at `gap` (at [`current_for_force`]).
+pub fn flux_for_force(mag: &MagnetParams, gap: f64, force: f64) -> f64 {
+    let gap = gap.max(0.0);
+    blocked_flux_linkage(mag, gap, current_for_force(mag, gap, force))
+}
+
 /// The current at which the coil pulls with `force` at `gap` (bisection: the force law is
 /// monotone in current). Capped at 30 A.
 pub fn current_for_force(mag: &MagnetParams, gap: f64, force: f64) -> f64 {
@@ -449,7 +455,7 @@ impl Reference {
                 max_n: max,
             });
         }
-        let touch_wb = blocked_flux_linkage(mag, 0.0, current_for_force(mag, 0.0, needed));
+        let touch_wb = flux_for_force(mag, 0.0, needed);
         let schedule = |coast_wb: f64| FluxSchedule {
             coast_wb,
             touch_wb,
@@ -487,21 +493,20 @@ impl Reference {
         // asked for may lie past the edge where the model stalls just off the seat: the plan
         // found there creeps in over many milliseconds (20 ms against the engine's blowdown),
         // a reference the feedback brakes the real flight towards. Then the plan asks for a
-        // harder landing, step by step, until it flies.
-        // A creep touches at about the speed the edge gives, so the next target starts above
-        // that.
+        // harder landing, step by step, until it flies. A creep touches at about the speed the
+        // edge gives, so the next target starts above that. The flight that decides is the one
+        // recorded.
         let mut target = plan.contact_velocity_mps;
-        let coast = loop {
+        let (coast, (touch, depart, trace)) = loop {
             let coast = softest(target)?;
-            let touch = fly(model, to, plan, &schedule(coast), flux_loop, false).0;
-            match touch {
+            let flight = fly(model, to, plan, &schedule(coast), flux_loop, true);
+            match flight.0 {
                 Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
                     target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
                 }
-                _ => break coast,
+                _ => break (coast, flight),
             }
         };
-        let (touch, depart, trace) = fly(model, to, plan, &schedule(coast), flux_loop, true);
         let (t_touch, v_touch) = touch.ok_or(infeasible)?;
         let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
             from: to.opposite(),

@@ -914,13 +914,8 @@ impl ValveController {
         let mut u =
             r_coil * i_hat + slope * v_hat.max(0.0) - gains.k[2] * e_flux - gains.k[1] * e_v;
         if self.motion_seen && gap_hat < settings.floor_gap_m {
-            let mag = &self.model.magnet;
             let springs = 2.0 * self.model.mechanical.spring_n_per_m * s_hat.min(z0);
-            let floor_wb = crate::observer::flux_of_current(
-                mag,
-                gap_hat,
-                crate::reference::current_for_force(mag, gap_hat.max(0.0), springs),
-            );
+            let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_hat, springs);
             let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - est.flux(to));
             u = u.max(u_floor);
         }
