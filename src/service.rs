@@ -394,13 +394,33 @@ const MAX_QUICK_SCHEDULER_RESTARTS: u32 = 3;
 /// How long the launcher waits for an orderly stop before it kills.
 const STOP_GRACE: Duration = Duration::from_secs(20);
 
+/// The wait before a dead process is started again: [`FIRST_BACKOFF`], doubling with every
+/// death up to [`MAX_BACKOFF`], back to the first for a process that lived [`STABLE_AFTER`].
+struct Backoff(Duration);
+
+impl Backoff {
+    fn new() -> Self {
+        Self(FIRST_BACKOFF)
+    }
+
+    /// The wait after a death of a process that lived `lived`.
+    fn after_death(&mut self, lived: Duration) -> Duration {
+        if lived > STABLE_AFTER {
+            self.0 = FIRST_BACKOFF;
+        }
+        let wait = self.0;
+        self.0 = (self.0 * 2).min(MAX_BACKOFF);
+        wait
+    }
+}
+
 struct Supervised {
     name: String,
     index: usize,
     child: Option<Child>,
     started: Instant,
     restart_at: Option<Instant>,
-    backoff: Duration,
+    backoff: Backoff,
     restarts: u32,
 }
 
@@ -471,7 +491,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
             child: Some(child),
             started: Instant::now(),
             restart_at: None,
-            backoff: FIRST_BACKOFF,
+            backoff: Backoff::new(),
             restarts: 0,
         });
     }
@@ -479,7 +499,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     let mut stopping_since: Option<Instant> = None;
     let mut scheduler_restarts = 0u32;
     let mut scheduler_started = Instant::now();
-    let mut scheduler_backoff = FIRST_BACKOFF;
+    let mut scheduler_backoff = Backoff::new();
     let scheduler_status: ExitStatus = loop {
         if let Some(status) = scheduler.try_wait().context("watching the scheduler")? {
             // A scheduler that died while the run goes on is replaced by one that takes the
@@ -495,17 +515,14 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
                 );
                 break status;
             }
-            if !dying {
-                scheduler_backoff = FIRST_BACKOFF;
-            }
+            let wait = scheduler_backoff.after_death(scheduler_started.elapsed());
             eprintln!(
-                "camless up: the scheduler died ({status}); resuming the run with a new one in {scheduler_backoff:?}"
+                "camless up: the scheduler died ({status}); resuming the run with a new one in {wait:?}"
             );
             if let Err(e) = cleanup_stale(&bus.prefix) {
                 eprintln!("camless up: cleaning after the scheduler: {e}");
             }
-            std::thread::sleep(scheduler_backoff);
-            scheduler_backoff = (scheduler_backoff * 2).min(MAX_BACKOFF);
+            std::thread::sleep(wait);
             if scheduler_restarts == 0 {
                 sched_cmd.arg("--resume");
             }
@@ -609,21 +626,18 @@ fn supervise(
 ) -> anyhow::Result<()> {
     if let Some(child) = v.child.as_mut() {
         let Some(status) = child.try_wait().context("watching a valve")? else {
-            if v.started.elapsed() > STABLE_AFTER {
-                v.backoff = FIRST_BACKOFF;
-            }
             return Ok(());
         };
         v.child = None;
         if stopping || status.success() {
             return Ok(());
         }
+        let wait = v.backoff.after_death(v.started.elapsed());
         eprintln!(
-            "camless up: valve {} (index {}) died ({status}); restarting in {:?}",
-            v.name, v.index, v.backoff
+            "camless up: valve {} (index {}) died ({status}); restarting in {wait:?}",
+            v.name, v.index
         );
-        v.restart_at = Some(Instant::now() + v.backoff);
-        v.backoff = (v.backoff * 2).min(MAX_BACKOFF);
+        v.restart_at = Some(Instant::now() + wait);
         // What the dead process held (its node, its ports) is released for the new one.
         if let Err(e) = cleanup_stale(prefix) {
             eprintln!("camless up: cleaning after valve {}: {e}", v.name);

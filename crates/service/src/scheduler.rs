@@ -329,6 +329,18 @@ pub fn run_scheduler<T: Transport>(
             let lookahead_cycles = options
                 .lookahead_cycles
                 .max((options.lookahead.as_secs_f64() / cycle_s).ceil() as u64);
+            // Resumed after an outage: a cycle that starts sooner than the lookahead is not
+            // commanded (its events would come too late to be flown on time; and this clock
+            // may lag the valves' by the time a heartbeat waited to be read).
+            if options.resume {
+                let soonest_s = wall.elapsed().as_secs_f64() + options.lookahead.as_secs_f64();
+                while planned < spec.op.cycles
+                    && crank.time_at(CYCLE_DEG * planned as f64) < soonest_s
+                {
+                    cycles_not_commanded += 1;
+                    planned += 1;
+                }
+            }
             loop {
                 let now_s = wall.elapsed().as_secs_f64();
                 let angle = crank.angle_at(now_s);
@@ -340,17 +352,6 @@ pub fn run_scheduler<T: Transport>(
                 let timed_out = options.duration.is_some_and(|d| now_s >= d.as_secs_f64());
                 if done || timed_out {
                     break;
-                }
-                // Resumed after an outage: a cycle that starts sooner than the lookahead is
-                // not commanded (its events would come too late to be flown on time; and this
-                // clock may lag the valves' by the time a heartbeat waited to be read).
-                while options.resume
-                    && planned < spec.op.cycles
-                    && crank.time_at(CYCLE_DEG * planned as f64)
-                        < now_s + options.lookahead.as_secs_f64()
-                {
-                    cycles_not_commanded += 1;
-                    planned += 1;
                 }
                 while planned < spec.op.cycles && planned <= cycle_now + lookahead_cycles {
                     let plan = scheduler.plan_cycle(planned, point)?;
