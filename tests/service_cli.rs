@@ -105,6 +105,11 @@ fn virtual_run(cycles: u64, prefix: &str, csv: &Path) -> Vec<String> {
     .to_vec()
 }
 
+/// The arguments as the `&str`s the helpers take.
+fn strs(args: &[String]) -> Vec<&str> {
+    args.iter().map(String::as_str).collect()
+}
+
 /// `camless sim` of the service's default operating point (1500 rpm, load 0.6) with seed 9:
 /// its `--events` CSV, written to `path`.
 fn sim_events(cycles: u64, path: &Path) -> String {
@@ -130,10 +135,9 @@ fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() 
     let up_csv = dir.path().join("up.csv");
     let sim_csv = dir.path().join("sim.csv");
     let p = prefix("eq");
-    let args = virtual_run(4, &p, &up_csv);
-    let mut with_up = vec!["up"];
-    with_up.extend(args.iter().map(String::as_str));
-    let out = ok(&with_up);
+    let mut args = vec!["up".to_string()];
+    args.extend(virtual_run(4, &p, &up_csv));
+    let out = ok(&strs(&args));
     let report = json(&out);
     has_keys(
         &report,
@@ -329,10 +333,7 @@ fn a_killed_scheduler_is_replaced_and_the_run_goes_on_with_the_simulation_s_tran
     let p = prefix("resume");
     let args = virtual_run(300, &p, &up_csv);
     // Under way (about 7 times real time: cycle 100 or so), then the scheduler killed outright.
-    let report = up_with_the_scheduler_killed_after(
-        &args.iter().map(String::as_str).collect::<Vec<_>>(),
-        Duration::from_millis(1000),
-    );
+    let report = up_with_the_scheduler_killed_after(&strs(&args), Duration::from_millis(1000));
     let resumed = report["resumed_at_cycle"]
         .as_u64()
         .expect("resumed_at_cycle");

@@ -411,33 +411,19 @@ fn a_speed_profile_drives_the_crank_and_the_plans() {
     assert_eq!(intake_errors.len(), 8 * 12 * 2);
     assert!(intake_errors.iter().all(|e| *e < 5.0), "{intake_errors:?}");
 
+    // A profile file with `text` is refused (exit 1); the error.
     let bad = dir.path().join("bad.csv");
-    std::fs::write(&bad, "time_s,rpm\n0,1500\n1.0,fast\n").unwrap();
-    let err = fails(
-        &[
-            "sim",
-            "--speed-profile",
-            bad.to_str().unwrap(),
-            "--load",
-            "0.6",
-        ],
-        1,
-    );
+    let refused = |text: &str| {
+        std::fs::write(&bad, text).unwrap();
+        let path = bad.to_str().unwrap();
+        fails(&["sim", "--speed-profile", path, "--load", "0.6"], 1)
+    };
+    let err = refused("time_s,rpm\n0,1500\n1.0,fast\n");
     assert!(
         err.contains("bad.csv") && err.contains("line 3") && err.contains("fast"),
         "{err}"
     );
-    std::fs::write(&bad, "0,1500\n1.0,9000\n").unwrap();
-    let err = fails(
-        &[
-            "sim",
-            "--speed-profile",
-            bad.to_str().unwrap(),
-            "--load",
-            "0.6",
-        ],
-        1,
-    );
+    let err = refused("0,1500\n1.0,9000\n");
     assert!(err.contains("9000") && err.contains("max_rpm"), "{err}");
     let err = fails(
         &[
