@@ -155,13 +155,8 @@ impl Observer {
         self.refresh();
     }
 
-    /// Sets the armature mass the observer's model uses [kg] (the controller adapts it to the
-    /// pace it measures in flight).
-    pub fn set_mass(&mut self, mass_kg: f64) {
-        self.model.mechanical.mass_kg = mass_kg;
-    }
-
-    /// Sets the spring stiffness the observer's model uses [N/m].
+    /// Sets the spring stiffness the observer's model uses [N/m] (the controller adapts it to
+    /// the pace it measures in flight).
     pub fn set_spring(&mut self, spring_n_per_m: f64) {
         self.model.mechanical.spring_n_per_m = spring_n_per_m;
     }

@@ -334,12 +334,17 @@ struct FlightMarks {
     captured: bool,
     /// The approach speed through the band, from the position sensor.
     approach: ApproachFit,
+    /// The capture rule has fired in this flight (it holds until the landing).
+    capturing: bool,
 }
 
 /// The estimate counts as arrived on the seat this close to it [m].
 const APPROACH_GAP_M: f64 = 5e-6;
 /// A capture counts as a stall (for the learning) only this far off the seat [m].
 const CAPTURE_COUNTS_GAP_M: f64 = 20e-6;
+/// Below this model speed the plan's flux rate is scaled by the pace alone, not by the
+/// measured speed over the model's (the start of the motion, the touch) [m/s].
+const MIN_PACED_SPEED_MPS: f64 = 0.05;
 /// Largest change of the learned flux offset in one cycle [Wb].
 const MAX_STEP_WB: f64 = 0.004;
 
@@ -666,7 +671,8 @@ impl ValveController {
                             self.pace = Pace::default();
                             self.sampler = ErrorSampler::default();
                             self.flight = FlightMarks::default();
-                            self.observer.set_mass(self.model.mechanical.mass_kg);
+                            self.observer
+                                .set_spring(self.model.mechanical.spring_n_per_m);
                             self.landing_count = 0;
                         }
                         return self.control(m);
@@ -734,9 +740,10 @@ impl ValveController {
                     let marks = design.direction(to).pace_marks_s;
                     if let Some(rho) = self.pace.observe(m.time_s, s, settings.pace_mark_m, marks) {
                         // The springs and the mass set the mid-stroke pace; attribute the
-                        // difference to the mass (the magnet's force per unit mass follows it).
+                        // difference to the springs, whose error matters most at the seat
+                        // (docs/control.md): the law then asks rho^2 the model's forces.
                         self.observer
-                            .set_mass(self.model.mechanical.mass_kg / (rho * rho));
+                            .set_spring(self.model.mechanical.spring_n_per_m * rho * rho);
                     }
                 }
                 // Landed: for an observer-based flight, the estimate rests on the seat (its model
@@ -780,7 +787,9 @@ impl ValveController {
                             0.0
                         }
                     }
-                    ControllerKind::Lq(settings) => self.lq_voltage(to, &settings),
+                    ControllerKind::Lq(settings) => {
+                        self.lq_voltage(to, &settings, m.time_s - self.log.command_s)
+                    }
                 };
                 CoilCommand::default()
                     .with(from, release_v)
@@ -860,7 +869,7 @@ impl ValveController {
 
     /// Two-stage LQ: feedforward of the planned voltage plus state feedback on the error of
     /// the observer's estimate from the reference, far or near gains by the estimated gap.
-    fn lq_voltage(&mut self, to: Seat, settings: &LqSettings) -> f64 {
+    fn lq_voltage(&mut self, to: Seat, settings: &LqSettings, since_command_s: f64) -> f64 {
         let Some(design) = self.design.as_ref() else {
             return 0.0;
         };
@@ -876,17 +885,19 @@ impl ValveController {
         let gap_hat = z0 - s_hat;
         let near = gap_hat < settings.switch_gap_m;
         let gains = if near { &dir.near } else { &dir.far };
-        // Everything is looked up by position, nothing by the clock: a plant that swings faster
-        // or slower than the model meets the same flux at the same place. The speed is compared
-        // with the model's flight at the same position, scaled by the pace measured mid-stroke.
+        // Once the sensor has seen the motion, everything is looked up by position: a plant
+        // that swings faster or slower than the model meets the same flux at the same place.
+        // The pace measured mid-stroke (rho) scales what is asked there: the speed by rho and,
+        // taking the pace for a spring error, the forces by rho^2, so the flux by rho.
+        let pace = self.pace.ratio();
         let r = dir.reference.at_position(s_hat);
-        let v_ref = self.pace.ratio() * r.velocity_mps;
+        let v_ref = pace * r.velocity_mps;
         if gap_hat <= APPROACH_GAP_M {
             self.flight.arrived = true;
         }
 
+        let dt = 1.0 / self.config.sample_hz;
         if self.motion_seen {
-            let dt = 1.0 / self.config.sample_hz;
             self.sampler
                 .observe(&dir.learning, z0, dt, s_hat, v_hat, v_ref);
         }
@@ -895,31 +906,55 @@ impl ValveController {
         } else {
             0.0
         };
-        // The flux the model flew where the armature will be when this command acts (one
-        // computation delay and half a sample on), and its slope along the travel: d lambda/dt
-        // = (d lambda/ds) v keeps the flux on its curve at the armature's own pace.
-        let lead = self.config.command_delay_s + 0.5 / self.config.sample_hz;
-        let s_ahead = (s_hat + v_hat * lead).min(z0);
-        let ds = 10e-6;
-        let flux_ref = dir.reference.at_position(s_ahead).flux_wb + learned;
-        let slope = if s_ahead > dir.reference.samples()[0].position_m + ds {
-            (dir.reference.at_position(s_ahead + ds).flux_wb
-                - dir.reference.at_position(s_ahead - ds).flux_wb)
-                / (2.0 * ds)
+        // This command acts over the sample that begins one computation delay from now. The
+        // flux then is the estimate plus what the commands still in the pipeline add; it is
+        // held against the plan's flux at that instant, and the plan's own flux rate over that
+        // sample is fed forward (the plan's voltage of a sample is recorded at its end).
+        let delay = self.config.command_delay_s;
+        let pipeline = ((delay * self.config.sample_hz).round() as usize).min(PAST_COMMANDS);
+        let flux_then = est.flux(to)
+            + self.past_commands[..pipeline]
+                .iter()
+                .map(|c| (c.voltage(to) - r_coil * i_hat) * dt)
+                .sum::<f64>();
+        let (flux_ref, flux_rate) = if self.motion_seen {
+            let then = dir.reference.at_position((s_hat + v_hat * delay).min(z0));
+            let end = dir
+                .reference
+                .at_position((s_hat + v_hat * (delay + dt)).min(z0));
+            // The plan's rate at the armature's own speed there: rho^2 on pace.
+            let speed_ratio = if r.velocity_mps > MIN_PACED_SPEED_MPS {
+                v_hat.max(0.0) / r.velocity_mps
+            } else {
+                pace
+            };
+            (
+                pace * then.flux_wb,
+                pace * speed_ratio * (end.voltage_v - r_coil * end.current_a),
+            )
         } else {
-            0.0
+            // Before the sensor sees the motion, position says nothing: the plan by the clock
+            // from the command, as it builds the catching flux at the full supply.
+            let then = dir.reference.at(since_command_s + delay);
+            let end = dir.reference.at(since_command_s + delay + dt);
+            (then.flux_wb, end.voltage_v - r_coil * end.current_a)
         };
-        let e_flux = est.flux(to) - flux_ref;
+        let e_flux = flux_then - (flux_ref + learned);
         let e_v = if self.motion_seen { v_hat - v_ref } else { 0.0 };
-        let mut u =
-            r_coil * i_hat + slope * v_hat.max(0.0) - gains.k[2] * e_flux - gains.k[1] * e_v;
+        let mut u = r_coil * i_hat + flux_rate - gains.k[2] * e_flux - gains.k[1] * e_v;
         if self.motion_seen && gap_hat < settings.floor_gap_m {
-            let springs = 2.0 * self.model.mechanical.spring_n_per_m * s_hat.min(z0);
+            let springs = 2.0 * self.model.mechanical.spring_n_per_m * pace * pace * s_hat.min(z0);
             let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_hat, springs);
             let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - est.flux(to));
             u = u.max(u_floor);
         }
-        if near && self.motion_seen && v_hat < settings.capture_velocity_mps {
+        // Once a capture has begun it lasts until the landing: an estimate that swings back
+        // above the capture speed (the model's magnet is a little stronger than the plant's
+        // near the seat) would otherwise take the flux away from a stalling armature.
+        if self.flight.capturing
+            || (near && self.motion_seen && v_hat < settings.capture_velocity_mps)
+        {
+            self.flight.capturing = true;
             if !self.flight.arrived && gap_hat > CAPTURE_COUNTS_GAP_M {
                 self.flight.captured = true;
             }

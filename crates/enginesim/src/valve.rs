@@ -7,6 +7,7 @@
 //! multi-process service runs one runner on the commands it receives. Same inputs, same code:
 //! the two give the same transitions.
 
+use camless_control::{ControllerConfig, ControllerKind};
 use camless_engine::{Blowdown, Crank, EventAction, ValveCommand, ValveKind, ValveTiming};
 use camless_physics::{Contact, Seat};
 use camless_testbench::{
@@ -18,12 +19,14 @@ use crate::{EventKind, EventRecord, LearnedTiming, Snapshot};
 
 /// Points of the same profile handed to an exhaust valve's controller (its belief holds 8).
 const BELIEF_PROFILE_POINTS: usize = 8;
-/// The controller plans for this much more blowdown than the scheduler's profile gives. A
-/// flight short of energy stalls off the seat and loses the whole opening, one with energy to
-/// spare only lands harder. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles, seed 1 (`camless
-/// sim`, the plant blowing down along its actual lift): failed transitions of 6400 with 1.0:
-/// 1779, 1.05: 1582, 1.1: 676, 1.15: 756 (more bounces).
-pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.1;
+/// The controller plans for this multiple of the blowdown the scheduler's profile gives. Too
+/// little, and a flight short of energy stalls off the seat; too much, and it arrives too fast
+/// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
+/// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2: 0.95:
+/// 619 / 17, 1.0: 8 / 16, 1.05: 224 / 90, 1.1: 1297 / 1494 (bounces). The law flies its plan
+/// closely (docs/control.md): it needs no more than the profile. The looser law of commit
+/// 9d8eb18 fell short of its plan's energy and needed 1.1.
+pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.0;
 /// Weight of a new measurement in a valve's running timing estimates. A transition's time
 /// varies from one event to the next (an exhaust closing after a late opening is released from
 /// the landing current): a lighter weight averages that out. Timing error p99 on the I4 at
@@ -113,6 +116,24 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
     world
 }
 
+/// The contact velocity an engine valve's catching plan asks for [m/s], harder than the
+/// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
+/// micrometres vary from one flight to the next, and the touch is what times a closing: on
+/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, plans of 0.2 m/s
+/// gave a timing error p99 of 2.21 / 2.01 deg (contact 0.31 / 0.30 m/s), 0.25 m/s 1.76 / 1.12,
+/// 0.3 m/s 0.85 / 0.73 deg (contact 0.38 / 0.37 m/s).
+pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
+
+/// The controller configuration of an engine valve: `controller`'s, with the engine's
+/// [`ENGINE_PLAN_CONTACT_MPS`].
+pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
+    let mut config = controller.config();
+    if let ControllerKind::Lq(settings) = &mut config.kind {
+        settings.plan.contact_velocity_mps = ENGINE_PLAN_CONTACT_MPS;
+    }
+    config
+}
+
 /// The controller design of a valve in `world`, and whether it is planned for the world's gas
 /// force. Where no catching plan exists for that force (the magnet cannot make up its work),
 /// the controller is designed for `plain` (told nothing) and flies in `world` all the same.
@@ -122,10 +143,11 @@ pub fn valve_bench<'a>(
     controller: ControllerChoice,
 ) -> Result<(Testbench<'a>, bool), RunError> {
     let told = world.model_gas != GasForce::none();
-    match Testbench::new(world, controller) {
+    let config = engine_controller_config(controller);
+    match Testbench::with_config(world, controller, config) {
         Ok(bench) => Ok((bench, told)),
         Err(RunError::Design(_)) if told => {
-            let mut bench = Testbench::new(plain, controller)?;
+            let mut bench = Testbench::with_config(plain, controller, config)?;
             bench.scenario = world;
             Ok((bench, false))
         }

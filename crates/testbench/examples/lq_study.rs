@@ -2,7 +2,8 @@
 //! settings changed from the defaults, one line of figures per setting.
 //!
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
-//! [--learn] [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
+//! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
+//! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
 //! margin), boost_mm, boost_v, capture (m/s), switch_mm, near_v, near_i, far_i, target (learning
 //! m/s), gain (learning).
 
@@ -18,6 +19,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut list = false;
     let mut cycles = 0u32;
     let mut trace_run = 0u64;
+    let mut trace_at: Option<u32> = None;
     let mut sets: Vec<(String, f64)> = Vec::new();
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -30,6 +32,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--list" => list = true,
             "--cycles" => cycles = args.next().ok_or("--cycles needs K")?.parse()?,
             "--run" => trace_run = args.next().ok_or("--run needs K")?.parse()?,
+            "--at" => trace_at = Some(args.next().ok_or("--at needs K")?.parse()?),
             "--trace" => trace_file = Some(args.next().ok_or("--trace needs a file")?),
             kv => {
                 let (k, v) = kv.split_once('=').ok_or("expected key=value")?;
@@ -70,7 +73,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             camless_physics::Seat::Upper,
         )?;
         for k in 0..2 * cycles {
-            let o = session.transition(None);
+            let mut trace = camless_testbench::runner::TransitionTrace::default();
+            let o = session.transition(Some(&mut trace));
+            if let (Some(path), Some(at)) = (&trace_file, trace_at) {
+                if at == k {
+                    write_trace(path, &trace)?;
+                }
+            }
             println!(
                 "{k:3} {:?}: v {} t {} {} err {:?} learned up {:.2} mWb low {:.2} mWb",
                 o.direction,
@@ -97,30 +106,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(path) = &trace_file {
         let (_, trace) = bench.run_traced(trace_run, &RunOptions::default())?;
-        let mut out = String::from("t_ms,z_mm,v,z_meas_mm,i_lower,u_lower,i_upper,u_upper,z_hat_mm,v_hat,i_hat,v_ref,i_ref\n");
-        for p in &trace.samples {
-            let (e, r) = (
-                p.estimate.unwrap_or_default(),
-                p.reference.unwrap_or_default(),
-            );
-            out += &format!(
-                "{:.4},{:.5},{:.4},{:.5},{:.4},{:.1},{:.4},{:.1},{:.5},{:.4},{:.4},{:.4},{:.4}\n",
-                (p.time_s - trace.command_s) * 1e3,
-                p.position_m * 1e3,
-                p.velocity_mps,
-                p.measured_position_m * 1e3,
-                p.current_lower_a,
-                p.voltage_lower_v,
-                p.current_upper_a,
-                p.voltage_upper_v,
-                e.position_m * 1e3,
-                e.velocity_mps,
-                e.current_a,
-                r.velocity_mps,
-                r.current_a
-            );
-        }
-        std::fs::write(path, out)?;
+        write_trace(path, &trace)?;
         let session = bench.session(
             trace_run,
             camless_testbench::runner::DEFAULT_METHOD,
@@ -188,5 +174,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         s.failures,
         s.failures_by_kind
     );
+    Ok(())
+}
+
+/// Writes one transition's trace as CSV (true and measured states, estimates, reference).
+fn write_trace(
+    path: &str,
+    trace: &camless_testbench::runner::TransitionTrace,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut out = String::from(
+        "t_ms,z_mm,v,z_meas_mm,i_lower,u_lower,i_upper,u_upper,z_hat_mm,v_hat,i_hat,v_ref,i_ref\n",
+    );
+    for p in &trace.samples {
+        let (e, r) = (
+            p.estimate.unwrap_or_default(),
+            p.reference.unwrap_or_default(),
+        );
+        out += &format!(
+            "{:.4},{:.5},{:.4},{:.5},{:.4},{:.1},{:.4},{:.1},{:.5},{:.4},{:.4},{:.4},{:.4}\n",
+            (p.time_s - trace.command_s) * 1e3,
+            p.position_m * 1e3,
+            p.velocity_mps,
+            p.measured_position_m * 1e3,
+            p.current_lower_a,
+            p.voltage_lower_v,
+            p.current_upper_a,
+            p.voltage_upper_v,
+            e.position_m * 1e3,
+            e.velocity_mps,
+            e.current_a,
+            r.velocity_mps,
+            r.current_a
+        );
+    }
+    std::fs::write(path, out)?;
     Ok(())
 }

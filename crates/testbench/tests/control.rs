@@ -21,9 +21,9 @@ fn lq_lands_every_one_of_50_spread_plants_and_releases_fast() {
     let s = summary(ControllerChoice::Lq, 0..50, Direction::Opening);
     assert_eq!(s.failures, 0, "{s:?}");
     let t = s.transition_ms.mean.unwrap();
-    assert!(t < 3.7, "mean transition {t} ms");
+    assert!(t < 3.8, "mean transition {t} ms");
     let v = s.contact_velocity_mps.mean.unwrap();
-    assert!(v < 0.4, "mean contact velocity {v} m/s");
+    assert!(v < 0.25, "mean contact velocity {v} m/s");
     // The reverse pulse, as long as the measured holding current takes to reach zero, releases
     // well inside the paper's 1.5 ms (P6) on every plant.
     let delay = s.release_delay_ms.max.unwrap();
@@ -34,7 +34,8 @@ fn lq_lands_every_one_of_50_spread_plants_and_releases_fast() {
 fn lq_closes_too() {
     let s = summary(ControllerChoice::Lq, 0..20, Direction::Closing);
     assert_eq!(s.failures, 0, "{s:?}");
-    assert!(s.transition_ms.mean.unwrap() < 3.7, "{s:?}");
+    assert!(s.transition_ms.mean.unwrap() < 3.8, "{s:?}");
+    assert!(s.contact_velocity_mps.mean.unwrap() < 0.25, "{s:?}");
 }
 
 #[test]
@@ -97,9 +98,9 @@ fn a_gas_force_the_controller_is_told_about_is_planned_for() {
 
 #[test]
 fn the_flux_floor_keeps_a_fast_touch_on_the_seat() {
-    // Run 132 of the paper scenario (springs 3.6 % soft, F_max 4.3 % low) arrives fast; the
-    // feedback takes the flux away to brake it. Without the floor near the seat it touches at
-    // about 0.5 m/s without the force to stay and bounces off.
+    // Run 177 of the paper scenario (springs 3.5 % soft) arrives fast; the feedback takes the
+    // flux away to brake it. Without the floor near the seat it touches at about 0.3 m/s
+    // without the force to stay and bounces off.
     let scenario = Scenario::paper();
     let run = |floor_gap_m: f64| {
         let mut config = ControllerChoice::Lq.config();
@@ -108,7 +109,7 @@ fn the_flux_floor_keeps_a_fast_touch_on_the_seat() {
         }
         Testbench::with_config(&scenario, ControllerChoice::Lq, config)
             .unwrap()
-            .run(132, &RunOptions::default())
+            .run(177, &RunOptions::default())
             .unwrap()
             .outcome
     };
@@ -116,5 +117,5 @@ fn the_flux_floor_keeps_a_fast_touch_on_the_seat() {
     assert!(without.failures.bounce, "{without:?}");
     let with = run(camless_control::LqSettings::default().floor_gap_m);
     assert!(!with.failures.any(), "{with:?}");
-    assert!(with.contact_velocity_mps.unwrap() > 0.4, "{with:?}");
+    assert!(with.contact_velocity_mps.unwrap() > 0.25, "{with:?}");
 }
