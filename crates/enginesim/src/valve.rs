@@ -174,7 +174,9 @@ pub struct ValveRunner<'a> {
 
 impl<'a> ValveRunner<'a> {
     /// Valve `index` (its run index: plant spread and sensor noise follow from it and the
-    /// world's seed) held on the closed seat at time 0, with the default timing estimates.
+    /// world's seed) held on the closed seat at time 0. Its timing estimates start from its
+    /// controller's plans (an exhaust opening against the blowdown takes a millisecond longer
+    /// than a closing), or from the scheduler's default timing for a controller without plans.
     /// `gas_at_open_n` is only reported; `window_s` is the longest measuring window of a
     /// transition.
     pub fn new(
@@ -185,18 +187,29 @@ impl<'a> ValveRunner<'a> {
         gas_at_open_n: f64,
         window_s: f64,
     ) -> Result<Self, RunError> {
+        let session = bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?;
         let d = ValveTiming::default();
+        let planned = |to: Seat| {
+            session
+                .controller()
+                .planned_reference(to)
+                .map_or((d.release_delay_s, d.transition_s), |r| {
+                    (r.release_delay_s, r.transition_s)
+                })
+        };
+        let (open_release_s, open_transition_s) = planned(Seat::Lower);
+        let (close_release_s, close_transition_s) = planned(Seat::Upper);
         Ok(Self {
-            session: bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?,
+            session,
             crank,
             index,
             name: name.to_string(),
             gas_at_open_n,
             window_s,
-            open_release_s: d.release_delay_s,
-            open_transition_s: d.transition_s,
-            close_release_s: d.release_delay_s,
-            close_transition_s: d.transition_s,
+            open_release_s,
+            open_transition_s,
+            close_release_s,
+            close_transition_s,
             trace: None,
         })
     }

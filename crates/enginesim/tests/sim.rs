@@ -142,17 +142,18 @@ fn an_exhaust_opening_is_late_against_its_own_estimate_not_the_bench_deadline() 
             .iter()
             .filter(move |e| e.cycle >= cycle && e.kind == EventKind::Open && e.gas_force_n > 0.0)
     };
-    let after_bench_deadline = exhaust_openings(2)
+    let after_bench_deadline = exhaust_openings(0)
         .filter(|e| e.release_delay_ms.unwrap_or(0.0) + e.transition_ms.unwrap_or(0.0) > 5.0)
         .count();
-    let late = exhaust_openings(2).filter(|e| e.failures.late).count();
-    let all = exhaust_openings(2).count();
-    // Once the estimates have learned (they start at the bench's 3.6 ms flight), a quarter
-    // of the openings or more touch after 5 ms, and far fewer are late.
+    let late = exhaust_openings(0).filter(|e| e.failures.late).count();
+    let all = exhaust_openings(0).count();
+    // A quarter of the openings or more touch after 5 ms, and far fewer are late: the valve's
+    // estimates start from its own plan, not from the scheduler's 3.6 ms, so even the first
+    // cycle's openings are expected that late.
     assert!(
         after_bench_deadline * 4 > all,
         "{after_bench_deadline} of {all}"
     );
     assert!(late * 4 < after_bench_deadline, "{late} late of {all}");
-    assert!(exhaust_openings(0).any(|e| e.cycle == 0 && e.failures.late));
+    assert!(!exhaust_openings(0).any(|e| e.cycle == 0 && e.failures.late));
 }
