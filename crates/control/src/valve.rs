@@ -917,8 +917,9 @@ impl ValveController {
                 .iter()
                 .map(|c| (c.voltage(to) - r_coil * i_hat) * dt)
                 .sum::<f64>();
+        let s_then = (s_hat + v_hat.max(0.0) * delay).min(z0);
         let (flux_ref, flux_rate) = if self.motion_seen {
-            let then = dir.reference.at_position((s_hat + v_hat * delay).min(z0));
+            let then = dir.reference.at_position(s_then);
             let end = dir
                 .reference
                 .at_position((s_hat + v_hat * (delay + dt)).min(z0));
@@ -942,10 +943,13 @@ impl ValveController {
         let e_flux = flux_then - (flux_ref + learned);
         let e_v = if self.motion_seen { v_hat - v_ref } else { 0.0 };
         let mut u = r_coil * i_hat + flux_rate - gains.k[2] * e_flux - gains.k[1] * e_v;
-        if self.motion_seen && gap_hat < settings.floor_gap_m {
-            let springs = 2.0 * self.model.mechanical.spring_n_per_m * pace * pace * s_hat.min(z0);
-            let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_hat, springs);
-            let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - est.flux(to));
+        // The floor holds where the armature is when this command begins to act, against the
+        // flux then: a fast approach is inside the floor's gap a sample before the estimate is.
+        let gap_then = z0 - s_then;
+        if self.motion_seen && gap_then < settings.floor_gap_m {
+            let springs = 2.0 * self.model.mechanical.spring_n_per_m * pace * pace * s_then;
+            let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_then, springs);
+            let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - flux_then);
             u = u.max(u_floor);
         }
         // Once a capture has begun it lasts until the landing: an estimate that swings back

@@ -118,10 +118,10 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 
 /// The contact velocity an engine valve's catching plan asks for [m/s], harder than the
 /// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
-/// micrometres vary from one flight to the next, and the touch is what times a closing: on
-/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, plans of 0.2 m/s
-/// gave a timing error p99 of 2.21 / 2.01 deg (contact 0.31 / 0.30 m/s), 0.25 m/s 1.76 / 1.12,
-/// 0.3 m/s 0.85 / 0.73 deg (contact 0.38 / 0.37 m/s).
+/// micrometres vary from one flight to the next, and the touch is what times a closing. On
+/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2: plans of 0.2 m/s
+/// gave a timing error p99 of 2.22 / 2.00 deg (contact 0.313 / 0.303 m/s), 0.25 m/s 1.78 / 1.07
+/// deg (0.345 / 0.335 m/s), 0.3 m/s 0.81 / 0.68 deg (0.381 / 0.370 m/s).
 pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
 
 /// The controller configuration of an engine valve: `controller`'s, with the engine's
