@@ -23,7 +23,7 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// little, and a flight short of energy stalls off the seat; too much, and it arrives too fast
 /// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
 /// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2: 0.95:
-/// 619 / 17, 1.0: 8 / 16, 1.05: 224 / 90, 1.1: 1297 / 1494 (bounces). The law flies its plan
+/// 609 / 2, 1.0: 0 / 0, 1.05: 168 / 61, 1.1: 1295 / 1490 (bounces). The law flies its plan
 /// closely (docs/control.md): it needs no more than the profile. The looser law of commit
 /// 9d8eb18 fell short of its plan's energy and needed 1.1.
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.0;
@@ -120,8 +120,8 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
 /// micrometres vary from one flight to the next, and the touch is what times a closing. On
 /// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2: plans of 0.2 m/s
-/// gave a timing error p99 of 2.22 / 2.00 deg (contact 0.313 / 0.303 m/s), 0.25 m/s 1.78 / 1.07
-/// deg (0.345 / 0.335 m/s), 0.3 m/s 0.81 / 0.68 deg (0.381 / 0.370 m/s).
+/// gave a timing error p99 of 2.30 / 1.99 deg (contact 0.315 / 0.305 m/s), 0.25 m/s 1.80 / 1.06
+/// deg (0.347 / 0.337 m/s), 0.3 m/s 0.80 / 0.69 deg (0.383 / 0.372 m/s).
 pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
 
 /// The controller configuration of an engine valve: `controller`'s, with the engine's
