@@ -12,6 +12,7 @@ mod params;
 mod report;
 mod service;
 mod sim;
+mod stall;
 mod valve;
 
 use clap::{Parser, Subcommand};

@@ -496,6 +496,8 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         });
     }
 
+    // Every process of the run shares the machine: a stall the watch sees, the valves saw.
+    let machine = crate::stall::StallWatch::start().context("starting the stall watch")?;
     let mut stopping_since: Option<Instant> = None;
     let mut scheduler_restarts = 0u32;
     let mut scheduler_started = Instant::now();
@@ -576,6 +578,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         }
     }
     let wall = started.elapsed().as_secs_f64();
+    let (stalls, steal) = machine.finish();
     let cpu = children_cpu_s();
     let restarts: u32 = valves.iter().map(|v| v.restarts).sum::<u32>() + scheduler_restarts;
     let removed = remove_domain(&bus.prefix).context("removing the run's bus resources")?;
@@ -587,6 +590,23 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         removed.removed,
         left.len(),
         bus.prefix
+    );
+    eprintln!(
+        "camless up: machine: {} stalls of more than {:.0} ms seen by a thread that sleeps 2 ms at {} priority{}; steal time {}",
+        stalls.count,
+        crate::stall::STALL_S * 1e3,
+        if stalls.realtime { "real-time" } else { "normal" },
+        if stalls.count > 0 {
+            format!(
+                " (longest {:.1} ms, {:.2} s after the launch; {:.1} ms in all)",
+                stalls.longest_s * 1e3,
+                stalls.longest_at_s,
+                stalls.total_s * 1e3
+            )
+        } else {
+            String::new()
+        },
+        steal.map_or("unknown".to_string(), |s| format!("{s:.2} s"))
     );
     if !left.is_empty() {
         anyhow::bail!(

@@ -286,6 +286,12 @@ fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
     let log = log.join("\n");
     assert!(output.status.success(), "{log}");
     assert!(log.contains("stopping"), "{log}");
+    // The machine's stalls and steal time are reported beside the valves' missed deadlines.
+    assert!(
+        log.lines()
+            .any(|l| l.starts_with("camless up: machine: ") && l.contains("steal time")),
+        "{log}"
+    );
     let report = json(&String::from_utf8_lossy(&output.stdout));
     assert_eq!(report["clock"], "real");
     assert!(
