@@ -52,6 +52,10 @@ pub struct LqSettings {
     pub pace_mark_m: f64,
     /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
     pub capture_velocity_mps: f64,
+    /// Closer to the seat than this, the capture rule applies [m]: beyond the near stage, so
+    /// that an exhaust opening that meets more gas than it was told and stalls up to 1 mm off
+    /// the seat is still pulled in (a flight on plan is far faster than the capture speed there).
+    pub capture_gap_m: f64,
     /// Closer to the seat than this, the catching flux is not let fall below the flux at which
     /// the model's magnet balances its springs [m]: a flight braked by taking the flux away
     /// (one faster than planned, an exhaust valve the blowdown pushed less than expected)
@@ -87,6 +91,7 @@ impl Default for LqSettings {
             switch_gap_m: 0.5e-3,
             pace_mark_m: 2.0e-3,
             capture_velocity_mps: 0.2,
+            capture_gap_m: 1.0e-3,
             floor_gap_m: 45e-6,
             observer: ObserverGains::default(),
             learning: false,
@@ -956,7 +961,9 @@ impl ValveController {
         // above the capture speed (the model's magnet is a little stronger than the plant's
         // near the seat) would otherwise take the flux away from a stalling armature.
         if self.flight.capturing
-            || (near && self.motion_seen && v_hat < settings.capture_velocity_mps)
+            || (gap_hat < settings.capture_gap_m
+                && self.motion_seen
+                && v_hat < settings.capture_velocity_mps)
         {
             self.flight.capturing = true;
             if !self.flight.arrived && gap_hat > CAPTURE_COUNTS_GAP_M {

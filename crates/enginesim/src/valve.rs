@@ -23,7 +23,8 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// little, and a flight short of energy stalls off the seat; too much, and it arrives too fast
 /// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
 /// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2: 0.95:
-/// 609 / 2, 1.0: 0 / 0, 1.05: 168 / 61, 1.1: 1295 / 1490 (bounces). The law flies its plan
+/// 282 / 2, 1.0: 0 / 0, 1.05: 168 / 61, 1.1: 1295 / 1488 (bounces); 0.95 gave 609 / 2
+/// before the capture reached 1 mm off the seat. The law flies its plan
 /// closely (docs/control.md): it needs no more than the profile. The looser law of commit
 /// 9d8eb18 fell short of its plan's energy and needed 1.1.
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.0;

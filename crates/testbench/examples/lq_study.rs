@@ -4,7 +4,7 @@
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
-//! margin), boost_mm, boost_v, capture (m/s), switch_mm, near_v, near_i, far_i, target (learning
+//! margin), boost_mm, boost_v, capture (m/s), capture_mm, switch_mm, near_v, near_i, far_i, target (learning
 //! m/s), gain (learning).
 
 use camless_control::ControllerKind;
@@ -54,6 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
+                "capture_mm" => s.capture_gap_m = v * 1e-3,
                 "floor_um" => s.floor_gap_m = v * 1e-6,
                 "switch_mm" => s.switch_gap_m = v * 1e-3,
                 "near_v" => s.near.velocity_mps = *v,
