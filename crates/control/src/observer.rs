@@ -90,19 +90,33 @@ pub fn flux_derivatives(
     vu: f64,
     vl: f64,
 ) -> ([f64; 4], f64, f64) {
+    let z0 = p.mechanical.half_travel_m;
+    let iu = current_of_flux(&p.magnet, z0 - y[0], y[2]);
+    let il = current_of_flux(&p.magnet, z0 + y[0], y[3]);
+    (flux_derivatives_at(p, y, iu, il, vu, vl), iu, il)
+}
+
+/// [`flux_derivatives`] with the coil currents at `y` already known.
+#[inline]
+fn flux_derivatives_at(
+    p: &ActuatorParams,
+    y: &[f64; 4],
+    iu: f64,
+    il: f64,
+    vu: f64,
+    vl: f64,
+) -> [f64; 4] {
     let mech = &p.mechanical;
     let mag = &p.magnet;
     let z0 = mech.half_travel_m;
     let (xu, xl) = (z0 - y[0], z0 + y[0]);
-    let iu = current_of_flux(mag, xu, y[2]);
-    let il = current_of_flux(mag, xl, y[3]);
     let f = mag.force(xu, iu)
         - mag.force(xl, il)
         - 2.0 * mech.spring_n_per_m * y[0]
         - mech.damping_n_s_per_m * y[1]
         - mech.friction_n * friction_direction(y[1]);
     let r = mag.resistance_ohm;
-    ([y[1], f / mech.mass_kg, vu - r * iu, vl - r * il], iu, il)
+    [y[1], f / mech.mass_kg, vu - r * iu, vl - r * il]
 }
 
 /// The observer: the model's state, advanced each sample and corrected.
@@ -196,14 +210,27 @@ impl Observer {
         let z0 = p.mechanical.half_travel_m;
         let h = dt / self.substeps as f64;
         let dist = self.disturbance;
-        let f = |y: &[f64; 4]| {
-            let mut dy = flux_derivatives(&p, y, voltage_upper, voltage_lower).0;
+        let with_dist = |mut dy: [f64; 4]| {
             dy[1] += dist;
             dy
         };
+        let f = |y: &[f64; 4]| with_dist(flux_derivatives(&p, y, voltage_upper, voltage_lower).0);
+        // `refresh` left the currents at `self.y` in the estimate: the first stage of the first
+        // substep need not invert the fluxes again (the model's magnet never changes).
+        let mut known = Some((self.state.current_upper_a, self.state.current_lower_a));
         for _ in 0..self.substeps {
             let y = self.y;
-            let k1 = f(&y);
+            let k1 = match known.take() {
+                Some((iu, il)) => with_dist(flux_derivatives_at(
+                    &p,
+                    &y,
+                    iu,
+                    il,
+                    voltage_upper,
+                    voltage_lower,
+                )),
+                None => f(&y),
+            };
             let y2 = add(&y, &k1, 0.5 * h);
             let k2 = f(&y2);
             let y3 = add(&y, &k2, 0.5 * h);

@@ -4,8 +4,8 @@
 //! Position z is along the valve stem, z = +z0 is the upper seat (upper coil, valve closed) and
 //! z = -z0 the lower seat (lower coil, valve open). Air gaps: x_u = z0 - z, x_l = z0 + z.
 
-use crate::integrate::{dopri5_step, locate_root, rk4_step, Method, Vector};
-use crate::params::ActuatorParams;
+use crate::integrate::{dopri5_step, dopri5_step_from, locate_root, rk4_step, Method, Vector};
+use crate::params::{ActuatorParams, MagnetParams};
 
 /// Friction is regularised as F_f tanh(v / v_s) so the right-hand side stays Lipschitz; this
 /// velocity is far below anything a sensor resolves.
@@ -255,35 +255,87 @@ impl SeatEvents {
     }
 }
 
+/// The part of [`derivatives`] that depends on the state alone, not on the input: the force
+/// laws (all the transcendental calls). The first stage of a Dormand-Prince step evaluates the
+/// state the previous step ended in (under a new input, usually), so [`Actuator`] keeps these.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateTerms {
+    /// Force [N], chi1 [N/A] and chi2 [H] of the upper and the lower coil, in pairs (as the
+    /// state equations use them). Seated, only chi2 is evaluated.
+    force: [f64; 2],
+    chi1: [f64; 2],
+    chi2: [f64; 2],
+    /// [`friction_direction`] of the velocity (0 when seated).
+    friction: f64,
+}
+
+impl StateTerms {
+    /// The terms at `y` in `contact`.
+    #[inline]
+    pub fn at(p: &ActuatorParams, contact: Contact, y: &Vector) -> Self {
+        let (z, v, iu, il) = (y[0], y[1], y[2], y[3]);
+        let mag = &p.magnet;
+        let z0 = p.mechanical.half_travel_m;
+        let (xu, xl) = (z0 - z, z0 + z);
+        match contact {
+            Contact::Free => {
+                let (fu, chi1u, chi2u) = mag.force_chi1_chi2(xu, iu);
+                let (fl, chi1l, chi2l) = mag.force_chi1_chi2(xl, il);
+                Self {
+                    force: [fu, fl],
+                    chi1: [chi1u, chi1l],
+                    chi2: [chi2u, chi2l],
+                    friction: friction_direction(v),
+                }
+            }
+            // Seated: no motion, so no motional voltage and no force to integrate (the seat
+            // force is checked at the step ends by `finish_step`). Most of an engine valve's
+            // life is spent here; skipping the force law halves the cost of a held step.
+            Contact::Seated(_) => Self {
+                force: [0.0; 2],
+                chi1: [0.0; 2],
+                chi2: [mag.chi2(xu, iu), mag.chi2(xl, il)],
+                friction: 0.0,
+            },
+        }
+    }
+}
+
 /// Time derivative of the plant state (the paper's eq. 11 with its signs made consistent).
 /// In resting contact the armature does not move: only the circuits evolve.
 #[inline]
 pub fn derivatives(p: &ActuatorParams, contact: Contact, y: &Vector, u: &PlantInput) -> Vector {
+    derivatives_with(p, contact, y, u, &StateTerms::at(p, contact, y))
+}
+
+/// [`derivatives`] from the state terms at `y` already evaluated.
+#[inline]
+pub fn derivatives_with(
+    p: &ActuatorParams,
+    contact: Contact,
+    y: &Vector,
+    u: &PlantInput,
+    t: &StateTerms,
+) -> Vector {
     let (z, v, iu, il) = (y[0], y[1], y[2], y[3]);
     let mech = &p.mechanical;
     let mag = &p.magnet;
-    let z0 = mech.half_travel_m;
-    let (xu, xl) = (z0 - z, z0 + z);
     let power = u.voltage_upper_v * iu + u.voltage_lower_v * il;
     let (diu, dil) = (mag.resistance_ohm * iu, mag.resistance_ohm * il);
+    let ([fu, fl], [chi1u, chi1l], [chi2u, chi2l]) = (t.force, t.chi1, t.chi2);
     let Contact::Free = contact else {
-        // Seated: no motion, so no motional voltage and no force to integrate (the seat force
-        // is checked at the step ends by `finish_step`). Most of an engine valve's life is
-        // spent here; skipping the force law halves the cost of a held step.
-        let diu = (u.voltage_upper_v - diu) / mag.chi2(xu, iu);
-        let dil = (u.voltage_lower_v - dil) / mag.chi2(xl, il);
+        let diu = (u.voltage_upper_v - diu) / chi2u;
+        let dil = (u.voltage_lower_v - dil) / chi2l;
         return [0.0, 0.0, diu, dil, power];
     };
-    let (fu, chi1u) = mag.force_and_chi1(xu, iu);
-    let (fl, chi1l) = mag.force_and_chi1(xl, il);
     // dlambda/dt = -chi1 dx/dt + chi2 di/dt, with dx_u/dt = -v and dx_l/dt = +v.
-    let diu = (u.voltage_upper_v - diu - chi1u * v) / mag.chi2(xu, iu);
-    let dil = (u.voltage_lower_v - dil + chi1l * v) / mag.chi2(xl, il);
+    let diu = (u.voltage_upper_v - diu - chi1u * v) / chi2u;
+    let dil = (u.voltage_lower_v - dil + chi1l * v) / chi2l;
     let dv = (fu
         - fl
         - 2.0 * mech.spring_n_per_m * z
         - mech.damping_n_s_per_m * v
-        - mech.friction_n * friction_direction(v)
+        - mech.friction_n * t.friction
         + u.gas_force_n)
         / mech.mass_kg;
     [v, dv, diu, dil, power]
@@ -313,6 +365,31 @@ pub struct Actuator {
     pub accepted_steps: u64,
     /// Extremes over the accepted steps since the last [`Actuator::take_excursion`].
     excursion: Excursion,
+    /// The state terms at the end of the last adaptive step: the first stage of the next one.
+    last_terms: Option<KnownTerms>,
+}
+
+/// [`StateTerms`] evaluated at a state, with all they depend on (the fields of the plant are
+/// public: a changed magnet or travel makes them stale).
+#[derive(Debug, Clone, Copy)]
+struct KnownTerms {
+    y: Vector,
+    contact: Contact,
+    magnet: MagnetParams,
+    half_travel_m: f64,
+    terms: StateTerms,
+}
+
+impl KnownTerms {
+    /// The terms, if they were evaluated at exactly `y` in `contact` with the parameters `p`.
+    fn at(&self, p: &ActuatorParams, contact: Contact, y: &Vector) -> Option<StateTerms> {
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        let hit = (0..4).all(|j| same(self.y[j], y[j]))
+            && self.contact == contact
+            && same(self.half_travel_m, p.mechanical.half_travel_m)
+            && self.magnet.same_bits(&p.magnet);
+        hit.then_some(self.terms)
+    }
 }
 
 /// Extremes of the state over the accepted steps of an interval: what a monitor would see
@@ -351,6 +428,7 @@ impl Actuator {
             rejected_steps: 0,
             accepted_steps: 0,
             excursion: Excursion::at(&state),
+            last_terms: None,
         }
     }
 
@@ -411,11 +489,20 @@ impl Actuator {
         let p = &self.params;
         let c = self.state.contact;
         let f = |y: &Vector| derivatives(p, c, y, u);
+        let g = |y: &Vector| {
+            let t = StateTerms::at(p, c, y);
+            (derivatives_with(p, c, y, u, &t), t)
+        };
         let y0 = self.state.vector();
+        let t0 = self
+            .last_terms
+            .and_then(|k| k.at(p, c, &y0))
+            .unwrap_or_else(|| StateTerms::at(p, c, &y0));
+        let k1 = derivatives_with(p, c, &y0, u, &t0);
         let scale = [p.mechanical.half_travel_m, 1.0, 1.0, 1.0];
         let mut h = self.adaptive_step_s.min(max_step).min(remaining);
         loop {
-            let (y5, err) = dopri5_step(&f, &y0, h);
+            let (y5, err, t5) = dopri5_step_from(&g, &y0, &k1, h);
             let mut norm: f64 = 0.0;
             for j in 0..4 {
                 let sc = tolerance * (scale[j] + y0[j].abs().max(y5[j].abs()));
@@ -433,6 +520,13 @@ impl Actuator {
                 if h < remaining || factor < 1.0 {
                     self.adaptive_step_s = (h * factor).min(max_step);
                 }
+                self.last_terms = Some(KnownTerms {
+                    y: y5,
+                    contact: c,
+                    magnet: p.magnet,
+                    half_travel_m: p.mechanical.half_travel_m,
+                    terms: t5,
+                });
                 return (h, y5);
             }
             if h <= MIN_ADAPTIVE_STEP_S {
@@ -451,8 +545,7 @@ impl Actuator {
 
     /// Commits a step of length `h` ending in `y1`, or the part of it up to a seat event.
     fn finish_step(&mut self, h: f64, y1: Vector, u: &PlantInput, events: &mut SeatEvents) {
-        let p = self.params;
-        let z0 = p.mechanical.half_travel_m;
+        let z0 = self.params.mechanical.half_travel_m;
         let t0 = self.state.time_s;
         match self.state.contact {
             Contact::Free => {
@@ -489,7 +582,7 @@ impl Actuator {
                 let mut y = y;
                 let impact = (d * y[1]).max(0.0);
                 y[0] = d * z0;
-                let rebound_speed = p.mechanical.restitution * impact;
+                let rebound_speed = self.params.mechanical.restitution * impact;
                 let rebound = rebound_speed >= REST_VELOCITY_MPS;
                 self.commit(t0 + theta, &y);
                 self.excursion.min_position_m = y[0];
@@ -508,8 +601,9 @@ impl Actuator {
                 }
             }
             Contact::Seated(seat) => {
+                let p = &self.params;
                 let ff = p.mechanical.friction_n;
-                let hold = |y: &Vector| seat_force(&p, seat, y, u) + ff;
+                let hold = |y: &Vector| seat_force(p, seat, y, u) + ff;
                 let g1 = hold(&y1);
                 if g1 >= 0.0 {
                     self.commit(t0 + h, &y1);
@@ -570,6 +664,61 @@ impl Actuator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Reusing the state terms of the last step changes no bit: a release, flight and catch in
+    /// short intervals with a new input each, against a plant that evaluates every first stage
+    /// afresh; a magnet changed between intervals is not served stale terms.
+    #[test]
+    fn known_terms_change_no_bit() {
+        let p = ActuatorParams::default();
+        let method = Method::DormandPrince {
+            tolerance: 1e-9,
+            max_step_s: 50e-6,
+        };
+        let start = ActuatorState::held(&p, Seat::Upper, 1.0);
+        let (mut reused, mut fresh) = (
+            Actuator::new(p, start, method),
+            Actuator::new(p, start, method),
+        );
+        let mut hits = 0;
+        for k in 0..400 {
+            let t = k as f64 * 25e-6;
+            let u = PlantInput {
+                voltage_upper_v: if t < 0.3e-3 { -180.0 } else { 0.0 },
+                voltage_lower_v: if t > 1.5e-3 {
+                    180.0 * (1.0 - t / 10e-3)
+                } else {
+                    0.0
+                },
+                gas_force_n: 0.0,
+            };
+            if k == 200 {
+                reused.params.magnet.k7_a_per_m *= 1.01;
+                fresh.params.magnet.k7_a_per_m *= 1.01;
+            }
+            let y0 = reused.state.vector();
+            let known = reused.last_terms;
+            let hit = known.and_then(|t| t.at(&reused.params, reused.state.contact, &y0));
+            assert_eq!(hit.is_some(), k != 0 && k != 200, "reuse at {k}");
+            hits += usize::from(hit.is_some());
+            fresh.last_terms = None;
+            let (a, b) = (reused.advance(25e-6, &u), fresh.advance(25e-6, &u));
+            assert_eq!(a, b, "events at {t}");
+            assert_eq!(
+                format!("{:?}", reused.state),
+                format!("{:?}", fresh.state),
+                "at {t}"
+            );
+            assert_eq!(
+                reused.state.vector().map(f64::to_bits),
+                fresh.state.vector().map(f64::to_bits)
+            );
+        }
+        assert!(hits > 100, "{hits} reuses");
+        assert_eq!(hits, 398);
+        // It flew: released from the upper seat, it ends bouncing on the lower one.
+        assert!(reused.state.position_m < -0.99 * p.mechanical.half_travel_m);
+    }
 
     #[test]
     fn friction_direction_is_tanh_bit_for_bit() {

@@ -35,6 +35,20 @@ pub fn rk4_step(f: &impl Fn(&Vector) -> Vector, y: &Vector, h: f64) -> Vector {
 /// One Dormand-Prince step of size `h`: the fifth-order solution and the difference to the
 /// embedded fourth-order one (the local error estimate).
 pub fn dopri5_step(f: &impl Fn(&Vector) -> Vector, y: &Vector, h: f64) -> (Vector, Vector) {
+    let (y5, err, ()) = dopri5_step_from(&|y: &Vector| (f(y), ()), y, &f(y), h);
+    (y5, err)
+}
+
+/// [`dopri5_step`] with the first stage `k1 = f(y)` given (a rejected step retries from the same
+/// state, and a step starts where the last one ended). `f` also returns what it evaluated on
+/// the way; that of the last stage, at the fifth-order solution, is returned with it.
+#[inline]
+pub fn dopri5_step_from<A>(
+    f: &impl Fn(&Vector) -> (Vector, A),
+    y: &Vector,
+    k1: &Vector,
+    h: f64,
+) -> (Vector, Vector, A) {
     const A21: f64 = 1.0 / 5.0;
     const A31: f64 = 3.0 / 40.0;
     const A32: f64 = 9.0 / 40.0;
@@ -63,31 +77,32 @@ pub fn dopri5_step(f: &impl Fn(&Vector) -> Vector, y: &Vector, h: f64) -> (Vecto
     const E6: f64 = 22.0 / 525.0;
     const E7: f64 = -1.0 / 40.0;
 
-    let k1 = f(y);
-    let k2 = f(&axpy(y, h, &[(A21, &k1)]));
-    let k3 = f(&axpy(y, h, &[(A31, &k1), (A32, &k2)]));
-    let k4 = f(&axpy(y, h, &[(A41, &k1), (A42, &k2), (A43, &k3)]));
+    let k2 = f(&axpy(y, h, &[(A21, k1)])).0;
+    let k3 = f(&axpy(y, h, &[(A31, k1), (A32, &k2)])).0;
+    let k4 = f(&axpy(y, h, &[(A41, k1), (A42, &k2), (A43, &k3)])).0;
     let k5 = f(&axpy(
         y,
         h,
-        &[(A51, &k1), (A52, &k2), (A53, &k3), (A54, &k4)],
-    ));
+        &[(A51, k1), (A52, &k2), (A53, &k3), (A54, &k4)],
+    ))
+    .0;
     let k6 = f(&axpy(
         y,
         h,
-        &[(A61, &k1), (A62, &k2), (A63, &k3), (A64, &k4), (A65, &k5)],
-    ));
+        &[(A61, k1), (A62, &k2), (A63, &k3), (A64, &k4), (A65, &k5)],
+    ))
+    .0;
     let y5 = axpy(
         y,
         h,
-        &[(B1, &k1), (B3, &k3), (B4, &k4), (B5, &k5), (B6, &k6)],
+        &[(B1, k1), (B3, &k3), (B4, &k4), (B5, &k5), (B6, &k6)],
     );
-    let k7 = f(&y5);
+    let (k7, last) = f(&y5);
     let mut err = [0.0; N];
     for j in 0..N {
         err[j] = h * (E1 * k1[j] + E3 * k3[j] + E4 * k4[j] + E5 * k5[j] + E6 * k6[j] + E7 * k7[j]);
     }
-    (y5, err)
+    (y5, err, last)
 }
 
 /// The integration method of a plant.

@@ -71,6 +71,64 @@ impl MagnetParams {
         (f, df)
     }
 
+    /// Force, chi1 and chi2 in one evaluation: what the state equations in flight need. The
+    /// saturation onset and the gap terms are computed once; each value is bit for bit that of
+    /// [`Self::force_and_chi1`] and [`Self::chi2`] (the same operations in the same order).
+    #[inline]
+    pub fn force_chi1_chi2(&self, gap: f64, current: f64) -> (f64, f64, f64) {
+        let gap = gap.max(0.0);
+        let a = current.abs();
+        let ix = self.saturation_current(gap);
+        let d = self.k2_m + gap;
+        let lin = self.k1_h_m / d - self.k3_h;
+        if !self.saturation || a <= ix {
+            let f = self.k1_h_m * a * a / (2.0 * d * d);
+            let df = self.k1_h_m * current / (d * d);
+            return (f, df, lin);
+        }
+        let fl = self.k1_h_m * ix * ix / (2.0 * d * d);
+        let fmax = self.force_max(gap);
+        let ki = 2.0 * fl / (ix * (fmax - fl));
+        let e = (-ki * (a - ix)).exp();
+        let f = fmax - (fmax - fl) * e;
+        let df = ki * (fmax - fl) * e * current.signum();
+        let lmin = self.chi2_min(gap);
+        let chi2 = (lin - lmin) * (-self.chi2_decay_per_a * (a - ix)).exp() + lmin;
+        (f, df, chi2)
+    }
+
+    /// Whether `other` is this magnet bit for bit (a cached evaluation is valid for it; `==`
+    /// would take -0 for +0). The destructuring is exhaustive: a new field must be added here.
+    pub fn same_bits(&self, other: &Self) -> bool {
+        let MagnetParams {
+            resistance_ohm,
+            k1_h_m,
+            k2_m,
+            k3_h,
+            k6_a,
+            k7_a_per_m,
+            force_max_at_seat_n,
+            force_max_gap_m,
+            chi2_min_at_seat_h,
+            chi2_min_gap_m,
+            chi2_decay_per_a,
+            saturation,
+        } = *self;
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        same(resistance_ohm, other.resistance_ohm)
+            && same(k1_h_m, other.k1_h_m)
+            && same(k2_m, other.k2_m)
+            && same(k3_h, other.k3_h)
+            && same(k6_a, other.k6_a)
+            && same(k7_a_per_m, other.k7_a_per_m)
+            && same(force_max_at_seat_n, other.force_max_at_seat_n)
+            && same(force_max_gap_m, other.force_max_gap_m)
+            && same(chi2_min_at_seat_h, other.chi2_min_at_seat_h)
+            && same(chi2_min_gap_m, other.chi2_min_gap_m)
+            && same(chi2_decay_per_a, other.chi2_decay_per_a)
+            && saturation == other.saturation
+    }
+
     /// Unsaturated incremental inductance k1 / (k2 + x) - k3 [H] (eq. 8).
     #[inline]
     pub fn chi2_linear(&self, gap: f64) -> f64 {

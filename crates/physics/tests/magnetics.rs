@@ -23,6 +23,19 @@ proptest! {
         prop_assert!((d_above - d_below).abs() <= 1e-6 * d_below.abs().max(1.0), "kink {d_below} -> {d_above}");
     }
 
+    /// The fused evaluation the state equations use is the separate laws bit for bit (both
+    /// branches, both signs, negative gaps clamped), with and without saturation.
+    #[test]
+    fn force_chi1_chi2_is_the_separate_laws_bit_for_bit(gap in -1e-3f64..9e-3, current in -30.0f64..30.0) {
+        for m in [magnet(), magnet().without_saturation()] {
+            let (f, chi1, chi2) = m.force_chi1_chi2(gap, current);
+            let (f_sep, chi1_sep) = m.force_and_chi1(gap, current);
+            prop_assert_eq!(f.to_bits(), f_sep.to_bits());
+            prop_assert_eq!(chi1.to_bits(), chi1_sep.to_bits());
+            prop_assert_eq!(chi2.to_bits(), m.chi2(gap, current).to_bits());
+        }
+    }
+
     /// chi1 = dF/di, checked by central differences anywhere (both branches, both signs).
     #[test]
     fn chi1_is_the_current_derivative_of_force(gap in 0.0f64..8e-3, current in -30.0f64..30.0) {
