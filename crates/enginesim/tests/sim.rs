@@ -157,3 +157,36 @@ fn an_exhaust_opening_is_late_against_its_own_estimate_not_the_bench_deadline() 
     assert!(late * 4 < after_bench_deadline, "{late} late of {all}");
     assert!(!exhaust_openings(0).any(|e| e.cycle == 0 && e.failures.late));
 }
+
+#[test]
+fn the_acceptance_run_lands_every_valve_every_time_on_time() {
+    // Issue 4's run: the I4 at 1500 rpm, load 0.6, 200 cycles, the paper scenario (seed 1, as
+    // docs/sim.md reports it). What holds today is pinned: every transition lands, none fails,
+    // the timing error p99 is within a crank degree. The contact velocity is not yet at the
+    // 0.1 m/s asked (docs/sim.md); its bound only catches a regression.
+    let report = simulate(
+        &EngineConfig::default(),
+        &Scenario::paper(),
+        ControllerChoice::Lq,
+        SimOptions {
+            rpm: 1500.0,
+            load: 0.6,
+            cycles: 200,
+            seed: 1,
+        },
+    )
+    .expect("simulation");
+    let t = &report.total;
+    assert_eq!(t.transitions, 6400, "{t:?}");
+    assert_eq!(t.landed, t.transitions, "{t:?}");
+    assert_eq!(t.failures, 0, "{t:?}");
+    let p99 = t.timing_error_p99_deg.expect("timing");
+    assert!(p99 <= 1.0, "timing error p99 {p99} deg");
+    let v = t.contact_velocity_mean_mps.expect("contact");
+    assert!(v < 0.42, "mean contact velocity {v} m/s");
+    assert!(
+        report.valves.iter().all(|v| v.closed_at_end),
+        "{:?}",
+        report.valves
+    );
+}
