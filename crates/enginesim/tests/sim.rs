@@ -190,3 +190,64 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
         report.valves
     );
 }
+
+#[test]
+fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
+    // Valve c4.ex1 (index 14, seed 1) told 5 % less blowdown than its cylinder gives: its
+    // openings stall between 0.5 and 1 mm off the open seat. The capture reaches 1 mm
+    // (`LqSettings::capture_gap_m`) and pulls every one of them in; at the near stage's 0.5 mm
+    // none of them arrives.
+    use camless_engine::{OperatingPoint, Scheduler, ValveKind, ValveTiming};
+    use camless_enginesim::{plain_world, valve_world};
+    use camless_physics::Seat;
+    use camless_testbench::{Testbench, DEFAULT_METHOD};
+    let index = 14;
+    let config = EngineConfig::default();
+    let plan = Scheduler::new(config.clone(), ValveTiming::default())
+        .expect("scheduler")
+        .plan(
+            0,
+            OperatingPoint {
+                rpm: 1500.0,
+                load: 0.6,
+            },
+        )
+        .expect("plan");
+    let gas = plan
+        .commands
+        .iter()
+        .find(|c| c.valve_index == index)
+        .and_then(|c| c.gas)
+        .expect("an exhaust valve's blowdown");
+    let mut world = valve_world(
+        &plain_world(&Scenario::paper(), 1),
+        ValveKind::Exhaust,
+        Some(&gas),
+    );
+    let told = world.model_gas.profile.as_mut().expect("a profile");
+    for point in told.iter_mut() {
+        point.1 *= 0.95;
+    }
+    let openings_that_touch = |capture_gap_m: f64| {
+        let mut config = ControllerChoice::Lq.config();
+        if let camless_control::ControllerKind::Lq(s) = &mut config.kind {
+            s.capture_gap_m = capture_gap_m;
+        }
+        let bench = Testbench::with_config(&world, ControllerChoice::Lq, config).expect("design");
+        let mut session = bench
+            .session(index as u64, DEFAULT_METHOD, Seat::Upper)
+            .expect("session");
+        (0..10)
+            .filter_map(|_| {
+                let open = session.transition(None);
+                session.transition(None);
+                open.contact_velocity_mps
+            })
+            .count()
+    };
+    assert_eq!(openings_that_touch(0.5e-3), 0);
+    assert_eq!(
+        openings_that_touch(camless_control::LqSettings::default().capture_gap_m),
+        10
+    );
+}
