@@ -53,21 +53,7 @@ impl MagnetParams {
     /// Force and its current derivative in one evaluation (the state equations need both).
     #[inline]
     pub fn force_and_chi1(&self, gap: f64, current: f64) -> (f64, f64) {
-        let gap = gap.max(0.0);
-        let a = current.abs();
-        let ix = self.saturation_current(gap);
-        let d = self.k2_m + gap;
-        if !self.saturation || a <= ix {
-            let f = self.k1_h_m * a * a / (2.0 * d * d);
-            let df = self.k1_h_m * current / (d * d);
-            return (f, df);
-        }
-        let fl = self.k1_h_m * ix * ix / (2.0 * d * d);
-        let fmax = self.force_max(gap);
-        let ki = 2.0 * fl / (ix * (fmax - fl));
-        let e = (-ki * (a - ix)).exp();
-        let f = fmax - (fmax - fl) * e;
-        let df = ki * (fmax - fl) * e * current.signum();
+        let (f, df, _) = self.force_parts(gap.max(0.0), current);
         (f, df)
     }
 
@@ -77,14 +63,30 @@ impl MagnetParams {
     #[inline]
     pub fn force_chi1_chi2(&self, gap: f64, current: f64) -> (f64, f64, f64) {
         let gap = gap.max(0.0);
+        let (f, df, saturated_by) = self.force_parts(gap, current);
+        let lin = self.k1_h_m / (self.k2_m + gap) - self.k3_h;
+        let chi2 = match saturated_by {
+            None => lin,
+            Some(excess) => {
+                let lmin = self.chi2_min(gap);
+                (lin - lmin) * (-self.chi2_decay_per_a * excess).exp() + lmin
+            }
+        };
+        (f, df, chi2)
+    }
+
+    /// Force and chi1 at a gap already clamped to >= 0, and by how much |i| exceeds the
+    /// saturation onset (None below it, or without saturation): the part of the force law that
+    /// [`Self::force_and_chi1`] and [`Self::force_chi1_chi2`] share.
+    #[inline]
+    fn force_parts(&self, gap: f64, current: f64) -> (f64, f64, Option<f64>) {
         let a = current.abs();
         let ix = self.saturation_current(gap);
         let d = self.k2_m + gap;
-        let lin = self.k1_h_m / d - self.k3_h;
         if !self.saturation || a <= ix {
             let f = self.k1_h_m * a * a / (2.0 * d * d);
             let df = self.k1_h_m * current / (d * d);
-            return (f, df, lin);
+            return (f, df, None);
         }
         let fl = self.k1_h_m * ix * ix / (2.0 * d * d);
         let fmax = self.force_max(gap);
@@ -92,9 +94,7 @@ impl MagnetParams {
         let e = (-ki * (a - ix)).exp();
         let f = fmax - (fmax - fl) * e;
         let df = ki * (fmax - fl) * e * current.signum();
-        let lmin = self.chi2_min(gap);
-        let chi2 = (lin - lmin) * (-self.chi2_decay_per_a * (a - ix)).exp() + lmin;
-        (f, df, chi2)
+        (f, df, Some(a - ix))
     }
 
     /// Whether `other` is this magnet bit for bit (a cached evaluation is valid for it; `==`
