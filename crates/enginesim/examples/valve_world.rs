@@ -5,8 +5,8 @@
 //! `cargo run --release -p camless-enginesim --example valve_world -- RPM LOAD VALVE_INDEX SEED`
 //! (the valve's run index in a scenario is its index in the engine).
 
-use camless_engine::{EngineConfig, OperatingPoint, Scheduler, ValveTiming};
-use camless_enginesim::{plain_world, valve_world};
+use camless_engine::{EngineConfig, OperatingPoint};
+use camless_enginesim::{first_planned_gas, plain_world, valve_world};
 use camless_testbench::Scenario;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -18,13 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (rpm.parse()?, load.parse()?, index.parse()?, seed.parse()?);
     let config = EngineConfig::default();
     let id = *config.valve_ids().get(index).ok_or("no such valve")?;
-    let scheduler = Scheduler::new(config, ValveTiming::default())?;
-    let plan = scheduler.plan(0, OperatingPoint { rpm, load })?;
-    let gas = plan
-        .commands
-        .iter()
-        .find(|c| c.valve_index == index)
-        .and_then(|c| c.gas);
+    let gas = first_planned_gas(&config, OperatingPoint { rpm, load }, 4, index)?;
     let world = valve_world(
         &plain_world(&Scenario::paper(), seed),
         id.kind,

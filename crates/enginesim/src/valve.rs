@@ -8,7 +8,10 @@
 //! the two give the same transitions.
 
 use camless_control::{ControllerConfig, ControllerKind};
-use camless_engine::{Blowdown, Crank, EventAction, ValveCommand, ValveKind, ValveTiming};
+use camless_engine::{
+    Blowdown, Crank, EngineConfig, EventAction, OperatingPoint, ScheduleError, Scheduler,
+    ValveCommand, ValveKind, ValveTiming,
+};
 use camless_physics::{Contact, Seat};
 use camless_testbench::{
     BlowdownGas, ControllerChoice, GasForce, RunError, Scenario, Session, Testbench,
@@ -79,6 +82,25 @@ pub fn plain_world(scenario: &Scenario, seed: u64) -> Scenario {
     base.gas = GasForce::none();
     base.model_gas = GasForce::none();
     base
+}
+
+/// The blowdown valve `index` opens against at the first of the first `cycles` cycles that
+/// commands it (the scheduler's plan, made here as the scheduler makes it), `None` for an
+/// intake valve or a valve not commanded: the gas force a valve's world is built for.
+pub fn first_planned_gas(
+    config: &EngineConfig,
+    point: OperatingPoint,
+    cycles: u64,
+    index: usize,
+) -> Result<Option<Blowdown>, ScheduleError> {
+    let mut scheduler = Scheduler::new(config.clone(), ValveTiming::default())?;
+    for c in 0..cycles {
+        let plan = scheduler.plan_cycle(c, point)?;
+        if let Some(cmd) = plan.commands.iter().find(|c| c.valve_index == index) {
+            return Ok(cmd.gas);
+        }
+    }
+    Ok(None)
 }
 
 /// The world of one valve: `plain` (from [`plain_world`]), and for an exhaust valve the

@@ -197,27 +197,17 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
     // openings stall between 0.5 and 1 mm off the open seat. The capture reaches 1 mm
     // (`LqSettings::capture_gap_m`) and pulls every one of them in; at the near stage's 0.5 mm
     // none of them arrives.
-    use camless_engine::{OperatingPoint, Scheduler, ValveKind, ValveTiming};
-    use camless_enginesim::{plain_world, valve_world};
+    use camless_engine::{OperatingPoint, ValveKind};
+    use camless_enginesim::{first_planned_gas, plain_world, valve_world};
     use camless_physics::Seat;
     use camless_testbench::{Testbench, DEFAULT_METHOD};
     let index = 14;
-    let config = EngineConfig::default();
-    let plan = Scheduler::new(config.clone(), ValveTiming::default())
-        .expect("scheduler")
-        .plan(
-            0,
-            OperatingPoint {
-                rpm: 1500.0,
-                load: 0.6,
-            },
-        )
-        .expect("plan");
-    let gas = plan
-        .commands
-        .iter()
-        .find(|c| c.valve_index == index)
-        .and_then(|c| c.gas)
+    let point = OperatingPoint {
+        rpm: 1500.0,
+        load: 0.6,
+    };
+    let gas = first_planned_gas(&EngineConfig::default(), point, 4, index)
+        .expect("plan")
         .expect("an exhaust valve's blowdown");
     let mut world = valve_world(
         &plain_world(&Scenario::paper(), 1),

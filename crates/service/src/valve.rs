@@ -13,9 +13,10 @@ use camless_bus::{
     CrankState, EpochAck, Health, HealthState, Receiver, Sender, SenderGaps, Stream, TraceBatch,
     TraceSample as BusTraceSample, Transport, ValveCommand, ValveEvent, Wake,
 };
-use camless_engine::{Blowdown, OperatingPoint, Scheduler, ValveTiming};
+use camless_engine::{Blowdown, OperatingPoint};
 use camless_enginesim::{
-    plain_world, valve_bench, valve_world, EventRecord, EventTargets, ValveRunner,
+    first_planned_gas, plain_world, valve_bench, valve_world, EventRecord, EventTargets,
+    ValveRunner,
 };
 use camless_testbench::TransitionTrace;
 
@@ -408,21 +409,19 @@ fn drive<T: Transport, A: ValveActuator>(
     Ok(st.summary)
 }
 
-/// The blowdown of the valve's first planned event (the scheduler's plan of the first cycles,
-/// made here as the scheduler makes it), `None` for an intake valve or none planned.
+/// The blowdown of the valve's first planned event (of the first four cycles), `None` for an
+/// intake valve or none planned.
 fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, ServiceError> {
-    let mut scheduler = Scheduler::new(spec.engine.clone(), ValveTiming::default())?;
     let point = OperatingPoint {
         rpm: spec.op.rpm,
         load: spec.op.load,
     };
-    for c in 0..spec.op.cycles.min(4) {
-        let plan = scheduler.plan_cycle(c, point)?;
-        if let Some(cmd) = plan.commands.iter().find(|c| c.valve_index == index) {
-            return Ok(cmd.gas);
-        }
-    }
-    Ok(None)
+    Ok(first_planned_gas(
+        &spec.engine,
+        point,
+        spec.op.cycles.min(4),
+        index,
+    )?)
 }
 
 impl State {
