@@ -7,7 +7,7 @@ mod common;
 use common::*;
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -110,6 +110,14 @@ fn strs(args: &[String]) -> Vec<&str> {
     args.iter().map(String::as_str).collect()
 }
 
+/// A temporary directory (removed when dropped) and in it the paths of the service's and the
+/// simulation's `--events` CSV files.
+fn event_files() -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, sim) = (dir.path().join("up.csv"), dir.path().join("sim.csv"));
+    (dir, up, sim)
+}
+
 /// `camless sim` of the service's default operating point (1500 rpm, load 0.6) with seed 9:
 /// its `--events` CSV, written to `path`.
 fn sim_events(cycles: u64, path: &Path) -> String {
@@ -131,9 +139,7 @@ fn sim_events(cycles: u64, path: &Path) -> String {
 
 #[test]
 fn virtual_time_processes_give_the_simulation_s_transitions_and_leave_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let up_csv = dir.path().join("up.csv");
-    let sim_csv = dir.path().join("sim.csv");
+    let (_dir, up_csv, sim_csv) = event_files();
     let p = prefix("eq");
     let mut args = vec!["up".to_string()];
     args.extend(virtual_run(4, &p, &up_csv));
@@ -333,9 +339,7 @@ fn up_with_the_scheduler_killed_after(args: &[&str], after: Duration) -> serde_j
 
 #[test]
 fn a_killed_scheduler_is_replaced_and_the_run_goes_on_with_the_simulation_s_transitions() {
-    let dir = tempfile::tempdir().unwrap();
-    let up_csv = dir.path().join("up.csv");
-    let sim_csv = dir.path().join("sim.csv");
+    let (_dir, up_csv, sim_csv) = event_files();
     let p = prefix("resume");
     let args = virtual_run(300, &p, &up_csv);
     // Under way (about 7 times real time: cycle 100 or so), then the scheduler killed outright.
