@@ -27,9 +27,9 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
 /// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2: 0.95:
 /// 282 / 2, 1.0: 0 / 0, 1.05: 168 / 61, 1.1: 1295 / 1488 (bounces); 0.95 gave 609 / 2
-/// before the capture reached 1 mm off the seat. The law flies its plan
-/// closely (docs/control.md): it needs no more than the profile. The looser law of commit
-/// 9d8eb18 fell short of its plan's energy and needed 1.1.
+/// before the capture reached 1 mm off the seat. The law flies its plan closely
+/// (docs/control.md): it needs no more than the profile. The law of commit 9d8eb18, which
+/// built the catching flux 0.25 ms late, needed 1.1.
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.0;
 /// Weight of a new measurement in a valve's running timing estimates. A transition's time
 /// varies from one event to the next (an exhaust closing after a late opening is released from
