@@ -20,6 +20,7 @@ fn step(c: &mut Criterion) {
         voltage_upper_v: -20.0,
         voltage_lower_v: 120.0,
         gas_force_n: 0.0,
+        blowdown_tau_s: 0.0,
     };
     let start = flying();
     let mut g = c.benchmark_group("step");

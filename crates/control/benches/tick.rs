@@ -64,7 +64,7 @@ fn record(kind: ControllerKind) -> (Vec<Snapshot>, Snapshot) {
         let u = PlantInput {
             voltage_upper_v: command.voltage_upper_v,
             voltage_lower_v: command.voltage_lower_v,
-            gas_force_n: 0.0,
+            ..PlantInput::default()
         };
         driver.drive(&mut plant, dt, &u);
     }

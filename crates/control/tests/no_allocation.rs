@@ -75,6 +75,7 @@ impl ClosedLoop {
             voltage_upper_v: self.command.voltage_upper_v,
             voltage_lower_v: self.command.voltage_lower_v,
             gas_force_n: 0.0,
+            blowdown_tau_s: 0.0,
         };
         let dt = self.dt();
         self.driver.drive(&mut self.plant, dt, &u);

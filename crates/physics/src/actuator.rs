@@ -85,6 +85,11 @@ pub struct ActuatorState {
     pub current_lower_a: f64,
     /// Electrical energy delivered into both coils since t = 0, the integral of V i [J].
     pub energy_j: f64,
+    /// The integral of the lift fraction over time [s] (0 on the upper seat, the valve's
+    /// closed one, 1 on the lower): how far a blowdown has let the cylinder out, which sets a
+    /// decaying gas force ([`PlantInput::blowdown_tau_s`]). Integrated with the state, so the
+    /// force follows the lift inside every step; the owner sets it to 0 when a blowdown begins.
+    pub blowdown_exposure_s: f64,
     pub contact: Contact,
 }
 
@@ -98,6 +103,7 @@ impl ActuatorState {
             current_upper_a: 0.0,
             current_lower_a: 0.0,
             energy_j: 0.0,
+            blowdown_exposure_s: 0.0,
             contact: Contact::Seated(seat),
         }
     }
@@ -121,6 +127,7 @@ impl ActuatorState {
             current_upper_a: 0.0,
             current_lower_a: 0.0,
             energy_j: 0.0,
+            blowdown_exposure_s: 0.0,
             contact: Contact::Free,
         }
     }
@@ -132,6 +139,7 @@ impl ActuatorState {
             self.current_upper_a,
             self.current_lower_a,
             self.energy_j,
+            self.blowdown_exposure_s,
         ]
     }
 
@@ -141,6 +149,7 @@ impl ActuatorState {
         self.current_upper_a = y[2];
         self.current_lower_a = y[3];
         self.energy_j = y[4];
+        self.blowdown_exposure_s = y[5];
     }
 
     /// Current in the coil of `seat` [A].
@@ -160,11 +169,27 @@ pub struct PlantInput {
     /// Voltage across the lower coil [V].
     pub voltage_lower_v: f64,
     /// External (gas) force along +z, i.e. towards the closed seat [N]. Cylinder pressure at
-    /// exhaust valve opening is positive: it opposes the opening.
+    /// exhaust valve opening is positive: it opposes the opening. With a blowdown, the force
+    /// at zero exposure.
     pub gas_force_n: f64,
+    /// Time constant of a blowdown [s]: the gas force decays as
+    /// `gas_force_n exp(-exposure / tau)` with the state's [`ActuatorState::blowdown_exposure_s`]
+    /// (a cylinder empties through the open valve, faster the wider it is open). 0: the force
+    /// is constant.
+    pub blowdown_tau_s: f64,
 }
 
 impl PlantInput {
+    /// The gas force at blowdown exposure `exposure_s` [N].
+    #[inline]
+    pub fn gas_force_at(&self, exposure_s: f64) -> f64 {
+        if self.blowdown_tau_s > 0.0 {
+            self.gas_force_n * (-exposure_s / self.blowdown_tau_s).exp()
+        } else {
+            self.gas_force_n
+        }
+    }
+
     /// The voltage on the coil of `seat`.
     pub fn voltage(&self, seat: Seat) -> f64 {
         match seat {
@@ -326,7 +351,7 @@ pub fn derivatives_with(
     let Contact::Free = contact else {
         let diu = (u.voltage_upper_v - diu) / chi2u;
         let dil = (u.voltage_lower_v - dil) / chi2l;
-        return [0.0, 0.0, diu, dil, power];
+        return [0.0, 0.0, diu, dil, power, lift_fraction(p, z)];
     };
     // dlambda/dt = -chi1 dx/dt + chi2 di/dt, with dx_u/dt = -v and dx_l/dt = +v.
     let diu = (u.voltage_upper_v - diu - chi1u * v) / chi2u;
@@ -336,9 +361,16 @@ pub fn derivatives_with(
         - 2.0 * mech.spring_n_per_m * z
         - mech.damping_n_s_per_m * v
         - mech.friction_n * t.friction
-        + u.gas_force_n)
+        + u.gas_force_at(y[5]))
         / mech.mass_kg;
-    [v, dv, diu, dil, power]
+    [v, dv, diu, dil, power, lift_fraction(p, z)]
+}
+
+/// Lift over the full travel at position `z`: 0 on the upper seat, 1 on the lower.
+#[inline]
+fn lift_fraction(p: &ActuatorParams, z: f64) -> f64 {
+    let z0 = p.mechanical.half_travel_m;
+    (0.5 * (z0 - z) / z0).clamp(0.0, 1.0)
 }
 
 /// Net force pressing the armature onto `seat`, friction not counted [N]. Below -F_f it leaves.
@@ -348,7 +380,7 @@ pub fn seat_force(p: &ActuatorParams, seat: Seat, y: &Vector, u: &PlantInput) ->
     let z = seat.direction() * z0;
     let fu = p.magnet.force(z0 - z, y[2]);
     let fl = p.magnet.force(z0 + z, y[3]);
-    seat.direction() * (fu - fl - 2.0 * p.mechanical.spring_n_per_m * z + u.gas_force_n)
+    seat.direction() * (fu - fl - 2.0 * p.mechanical.spring_n_per_m * z + u.gas_force_at(y[5]))
 }
 
 /// The simulated actuator: parameters, state and integration method.
@@ -691,6 +723,7 @@ mod tests {
                     0.0
                 },
                 gas_force_n: 0.0,
+                blowdown_tau_s: 0.0,
             };
             if k == 200 {
                 reused.params.magnet.k7_a_per_m *= 1.01;

@@ -79,7 +79,7 @@ impl CoilDriver {
                     let seg = PlantInput {
                         voltage_upper_v: self.pwm_output(mid, u.voltage_upper_v),
                         voltage_lower_v: self.pwm_output(mid, u.voltage_lower_v),
-                        gas_force_n: u.gas_force_n,
+                        ..u
                     };
                     let ev = plant.advance(next - t, &seg);
                     events.extend(&ev);

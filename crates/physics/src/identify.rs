@@ -1736,6 +1736,7 @@ pub fn synthesize(
             voltage_upper_v: volts,
             voltage_lower_v: 0.0,
             gas_force_n: clamp,
+            blowdown_tau_s: 0.0,
         };
         let mut settled_at: Option<f64> = None;
         loop {

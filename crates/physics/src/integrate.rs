@@ -2,8 +2,9 @@
 //! Dormand-Prince 5(4) pair. Inputs are held constant over a step (zero-order hold), so the
 //! right-hand side is autonomous within it.
 
-/// Dimension of the plant state: position, velocity, upper and lower coil current, energy.
-pub const N: usize = 5;
+/// Dimension of the plant state: position, velocity, upper and lower coil current, energy,
+/// blowdown exposure.
+pub const N: usize = 6;
 /// A plant state vector.
 pub type Vector = [f64; N];
 

@@ -116,7 +116,7 @@ pub fn measure(params: &ActuatorParams) -> Result<PaperFigures, ExperimentError>
     let mid = crate::actuator::derivatives(
         params,
         crate::actuator::Contact::Free,
-        &[0.0, 0.0, 0.0, 0.0, 0.0],
+        &[0.0; crate::integrate::N],
         &PlantInput::default(),
     )[1];
     let driver = CoilDriver::new(params.driver, DriveMode::Pwm);

@@ -40,6 +40,7 @@ fn gas_force_against_opening_pushes_a_weakly_held_armature_off_the_lower_seat() 
     assert!(a.advance(5e-3, &hold).is_empty());
     let gas = PlantInput {
         gas_force_n: 300.0,
+        blowdown_tau_s: 0.0,
         ..hold
     };
     let events = a.advance(1e-3, &gas);
@@ -103,6 +104,7 @@ fn landing_with_restitution_rebounds_then_comes_to_rest() {
     let mut a = Actuator::new(p, ActuatorState::free(0.0, -1.0), Method::default());
     let push = PlantInput {
         gas_force_n: -2000.0,
+        blowdown_tau_s: 0.0,
         ..PlantInput::default()
     };
     let mut touches = Vec::new();
@@ -172,4 +174,50 @@ fn a_release_with_steps_too_short_to_move_the_armature_still_leaves_the_seat() {
     assert_eq!(a.state.contact, Contact::Free);
     assert!((a.state.time_s - 2e-6).abs() < 1e-15);
     assert!(a.state.position_m > -4e-3, "it moved off the seat");
+}
+
+/// A blowdown decays inside the steps with the exposure the plant integrates: a free flight
+/// from the upper seat under `gas_force_n exp(-exposure / tau)` ends where the same flight
+/// does when the force is re-evaluated from the exposure every 0.1 us and held in between
+/// (the zero-order hold the force was once given as), and the exposure is the integral of
+/// the lift fraction.
+#[test]
+fn a_blowdown_decays_with_the_lift_inside_the_steps() {
+    let p = ActuatorParams::default();
+    let z0 = p.mechanical.half_travel_m;
+    let start = ActuatorState::free(z0 - 1e-9, -0.5);
+    let (force, tau) = (400.0, 1e-3);
+    let mut inside = Actuator::new(p, start, Method::default());
+    let mut held = Actuator::new(p, start, Method::default());
+    let blowdown = PlantInput {
+        gas_force_n: force,
+        blowdown_tau_s: tau,
+        ..PlantInput::default()
+    };
+    let (piece, pieces) = (0.1e-6, 20_000); // 2 ms: the armature swings past mid travel
+    let mut lift_area = 0.0;
+    for _ in 0..pieces {
+        let lift = |a: &Actuator| (0.5 * (z0 - a.state.position_m) / z0).clamp(0.0, 1.0);
+        let before = lift(&held);
+        let u = PlantInput {
+            gas_force_n: force * (-held.state.blowdown_exposure_s / tau).exp(),
+            ..PlantInput::default()
+        };
+        held.advance(piece, &u);
+        lift_area += 0.5 * (before + lift(&held)) * piece;
+    }
+    inside.advance(piece * pieces as f64, &blowdown);
+    let (a, b) = (inside.state, held.state);
+    assert!(a.position_m < 0.0, "the flight passed mid travel: {a:?}");
+    assert!(
+        (a.position_m - b.position_m).abs() < 3e-8,
+        "{a:?} against {b:?}"
+    );
+    assert!(
+        (a.velocity_mps - b.velocity_mps).abs() < 4e-5,
+        "{a:?} against {b:?}"
+    );
+    assert!((a.blowdown_exposure_s - lift_area).abs() < 1e-9);
+    // The decay is real: the force fell by more than a third over the flight.
+    assert!(a.blowdown_exposure_s / tau > 0.4, "{a:?}");
 }

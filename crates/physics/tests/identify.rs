@@ -160,6 +160,7 @@ fn blocked_step(p: &ActuatorParams, gap: f64, volts: f64, duration: f64) -> Vec<
         voltage_upper_v: volts,
         voltage_lower_v: 0.0,
         gas_force_n: 4.0 * p.mechanical.spring_n_per_m * z0 + 1.0,
+        blowdown_tau_s: 0.0,
     };
     let mut out = Vec::new();
     while plant.state.time_s < duration {

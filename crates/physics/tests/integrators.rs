@@ -22,6 +22,7 @@ fn driven_position(method: Method, t_end: f64) -> [f64; 3] {
         voltage_upper_v: 60.0,
         voltage_lower_v: 20.0,
         gas_force_n: 0.0,
+        blowdown_tau_s: 0.0,
     };
     a.advance(t_end, &u);
     assert!(

@@ -364,7 +364,6 @@ pub struct Session<'a> {
     gas_on: bool,
     /// Integral of the lift fraction over the time since the gas came on [s] (a blowdown
     /// decays with it).
-    gas_area_s: f64,
     seat: Seat,
     /// Late-failure deadlines from the command [s], (opening, closing); `None`: the scenario's.
     deadlines_s: Option<(f64, f64)>,
@@ -410,7 +409,6 @@ impl<'a> Session<'a> {
             pending: VecDeque::with_capacity(capacity),
             active: CoilCommand::default(),
             gas_on: false,
-            gas_area_s: 0.0,
             seat: start,
             deadlines_s: None,
         })
@@ -579,7 +577,7 @@ impl<'a> Session<'a> {
         self.ctrl.request_transition(command_s);
         let energy0 = self.plant.state.energy_j;
         self.gas_on = direction == Direction::Opening;
-        self.gas_area_s = 0.0;
+        self.plant.state.blowdown_exposure_s = 0.0;
         self.plant.take_excursion();
         let mut monitor = Monitor {
             from,
@@ -660,32 +658,27 @@ impl<'a> Session<'a> {
             measured_position_m: self.held.position_m,
             voltage_upper_v: self.driver.clip(u.voltage_upper_v),
             voltage_lower_v: self.driver.clip(u.voltage_lower_v),
-            gas_force_n: u.gas_force_n,
+            gas_force_n: u.gas_force_at(self.plant.state.blowdown_exposure_s),
             estimate: self.ctrl.estimate(),
             reference: self.ctrl.reference(),
         }
     }
 
-    /// What acts on the plant from now: the applied command and the gas force here.
-    /// Lift over the full lift, 0 on the closed seat, 1 on the open one.
-    fn lift_fraction(&self) -> f64 {
-        let z0 = self.plant.params.mechanical.half_travel_m;
-        ((z0 - self.plant.state.position_m) / (2.0 * z0)).clamp(0.0, 1.0)
-    }
-
+    /// What acts on the plant from now: the applied command and the gas force here (a
+    /// blowdown decays inside the plant's steps, with the exposure it integrates).
     fn input(&self) -> PlantInput {
         let z0 = self.plant.params.mechanical.half_travel_m;
-        let gas_force_n = if self.gas_on {
-            self.scenario
-                .gas
-                .at_after(z0 - self.plant.state.position_m, self.gas_area_s)
-        } else {
-            0.0
+        let gas = &self.scenario.gas;
+        let (gas_force_n, blowdown_tau_s) = match (self.gas_on, gas.blowdown) {
+            (false, _) => (0.0, 0.0),
+            (true, Some(b)) => (b.force_n, b.tau_ms * 1e-3),
+            (true, None) => (gas.at(z0 - self.plant.state.position_m), 0.0),
         };
         PlantInput {
             voltage_upper_v: self.active.voltage_upper_v,
             voltage_lower_v: self.active.voltage_lower_v,
             gas_force_n,
+            blowdown_tau_s,
         }
     }
 
@@ -761,17 +754,15 @@ impl<'a> Session<'a> {
             let now = self.plant.state.time_s;
             // The integration runs from one controller or sensor instant to the next (the
             // monitor reads the plant's extremes over every step, a trace samples at the
-            // instants), except that a gas profile is re-evaluated every GAS_PROFILE_STEP_S of
-            // flight. Nothing that only observes changes the integration.
-            let fine = self.gas_on && self.plant.state.contact == Contact::Free;
+            // instants), except that a gas force profile over the lift is re-evaluated every
+            // GAS_PROFILE_STEP_S of flight (a constant force and a blowdown act inside the
+            // plant's steps). Nothing that only observes changes the integration.
+            let fine = self.gas_on
+                && self.scenario.gas.varies_with_lift()
+                && self.plant.state.contact == Contact::Free;
             let next = self.next_instant(t_end, fine);
             let input = self.input();
-            let lift_before = self.gas_on.then(|| self.lift_fraction());
             let events = self.driver.drive(&mut self.plant, next - now, &input);
-            if let Some(before) = lift_before {
-                // Trapezoid over the piece (at most GAS_PROFILE_STEP_S while the gas acts).
-                self.gas_area_s += 0.5 * (before + self.lift_fraction()) * (next - now);
-            }
             let Some(m) = monitor.as_deref_mut() else {
                 continue;
             };

@@ -141,6 +141,12 @@ impl GasForce {
         }
     }
 
+    /// Whether the force is a profile over the lift (which the runner holds piecewise
+    /// constant, re-evaluated every [`crate::GAS_PROFILE_STEP_S`] of flight).
+    pub fn varies_with_lift(&self) -> bool {
+        self.blowdown.is_none() && self.force_n.is_none() && self.profile.is_some()
+    }
+
     /// The force at `lift_m` from the closed seat [N] (a blowdown: at the command).
     pub fn at(&self, lift_m: f64) -> f64 {
         if let Some(b) = self.blowdown {
