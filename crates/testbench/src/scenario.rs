@@ -105,7 +105,7 @@ pub struct GasForce {
     pub profile: Option<Vec<(f64, f64)>>,
     /// A cylinder blowing down through the opening valve (an exhaust valve at EVO): the force
     /// decays with the flow area the valve has opened, integrated over the time since the
-    /// command (the runner integrates it along the actual lift). Plant only: a controller's
+    /// command (the plant integrates it along the actual lift). Plant only: a controller's
     /// belief (`model_gas`) is a constant or a profile.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blowdown: Option<BlowdownGas>,
