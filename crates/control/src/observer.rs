@@ -17,8 +17,9 @@ use serde::Serialize;
 
 /// Correction gains by pole placement. The observer also estimates a constant disturbance
 /// acceleration (gas force, and what the model gets wrong: a mass 5 % off already biases a
-/// plain two-state observer's velocity by about 0.15 m/s near the seat); the error dynamics are
-/// then (s + w)^3 = 0: l1 = 3 w, l2 = 3 w^2, l3 = w^3.
+/// plain two-state observer's velocity by about 0.15 m/s near the seat); the sampled error
+/// dynamics have a triple pole at exp(-w dt) ([`ObserverGains::per_sample`]), the sampled
+/// (s + w)^3 = 0.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ObserverGains {
     /// Bandwidth w of the error dynamics [rad/s].
@@ -30,12 +31,33 @@ pub struct ObserverGains {
     pub current_correction_per_s: f64,
 }
 
+impl ObserverGains {
+    /// The correction gains per sample of `dt` [1, 1/s, 1/s^2] that put the three poles of the
+    /// sampled error dynamics (position, velocity, disturbance; predict, then correct) exactly
+    /// at q = exp(-w dt): l1 = 1 - q^3, l2 = (3 a^2 - 1.5 a^3) / dt, l3 = a^3 / dt^2 with
+    /// a = 1 - q (Ackermann's formula for the sampled triple integrator). For w dt << 1 these
+    /// are the continuous gains 3 w, 3 w^2, w^3 times dt; at the bandwidths where the estimate
+    /// is good enough to land softly (w dt of a few tenths) those would misplace the poles.
+    pub fn per_sample(&self, dt: f64) -> [f64; 3] {
+        let q = (-self.bandwidth_rad_s * dt).exp();
+        let a = 1.0 - q;
+        [
+            1.0 - q * q * q,
+            (3.0 * a * a - 1.5 * a * a * a) / dt,
+            a * a * a / (dt * dt),
+        ]
+    }
+}
+
 impl Default for ObserverGains {
-    /// 2500 rad/s: fast against the 3 ms flight, slow enough that 5 um of position noise costs
-    /// a few centimetres per second of velocity estimate at 20 kHz.
+    /// 6000 rad/s (poles at 0.74 per sample at 20 kHz): an estimate that lags the deceleration
+    /// near the seat lands harder, one that follows the 5 um of position noise too closely
+    /// brakes late transitions further. Measured over the paper scenario and the engine
+    /// (docs/control.md): 6000 lands softer than 2500 with the same robustness grid, 8000 and
+    /// up makes engine valves fail.
     fn default() -> Self {
         Self {
-            bandwidth_rad_s: 2500.0,
+            bandwidth_rad_s: 6000.0,
             current_correction_per_s: 2000.0,
         }
     }
@@ -243,13 +265,13 @@ impl Observer {
             self.bound(z0);
         }
         let e = measured_position - self.y[0];
-        let w = self.gains.bandwidth_rad_s;
         // While resting on a seat the model is right by construction (the seat holds it).
         let resting = self.y[0].abs() >= z0 && e.abs() < 20e-6;
         if !resting {
-            self.y[0] += 3.0 * w * dt * e;
-            self.y[1] += 3.0 * w * w * dt * e;
-            self.disturbance += w * w * w * dt * e;
+            let [l1, l2, l3] = self.gains.per_sample(dt);
+            self.y[0] += l1 * e;
+            self.y[1] += l2 * e;
+            self.disturbance += l3 * e;
         }
         if let Some((iu, il)) = measured_currents {
             // Flux correction from the current error: d lambda = chi2 d i, with chi2 the
@@ -287,4 +309,64 @@ fn add(y: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
         y[2] + h * k[2],
         y[3] + h * k[3],
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ObserverGains;
+    use nalgebra::{Matrix3, RowVector3, Vector3};
+
+    /// The sampled error dynamics (I - L C) A of position, velocity and disturbance have their
+    /// three poles at exp(-w dt): trace, sum of principal 2x2 minors and determinant are those
+    /// of (z - q)^3.
+    #[test]
+    fn per_sample_gains_place_a_triple_pole_at_exp_minus_w_dt() {
+        let dt = 50e-6;
+        for w in [1_000.0, 6_000.0, 15_000.0] {
+            let g = ObserverGains {
+                bandwidth_rad_s: w,
+                current_correction_per_s: 0.0,
+            };
+            let [l1, l2, l3] = g.per_sample(dt);
+            let a = Matrix3::new(1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
+            let l = Vector3::new(l1, l2, l3);
+            let c = RowVector3::new(1.0, 0.0, 0.0);
+            let m = (Matrix3::identity() - l * c) * a;
+            let minors = (0..3)
+                .map(|k| {
+                    let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+                    m[(i, i)] * m[(j, j)] - m[(i, j)] * m[(j, i)]
+                })
+                .sum::<f64>();
+            let q = (-w * dt).exp();
+            assert!(
+                (m.trace() - 3.0 * q).abs() < 1e-9,
+                "w {w}: trace {}",
+                m.trace()
+            );
+            assert!(
+                (minors - 3.0 * q * q).abs() < 1e-9,
+                "w {w}: minors {minors}"
+            );
+            assert!((m.determinant() - q * q * q).abs() < 1e-9, "w {w}");
+        }
+    }
+
+    /// For w dt << 1 the gains are the continuous ones, 3 w, 3 w^2 and w^3, times dt.
+    #[test]
+    fn per_sample_gains_tend_to_the_continuous_ones() {
+        let (w, dt) = (100.0, 1e-6);
+        let g = ObserverGains {
+            bandwidth_rad_s: w,
+            current_correction_per_s: 0.0,
+        };
+        let [l1, l2, l3] = g.per_sample(dt);
+        for (got, want) in [
+            (l1, 3.0 * w * dt),
+            (l2, 3.0 * w * w * dt),
+            (l3, w * w * w * dt),
+        ] {
+            assert!((got / want - 1.0).abs() < 1e-3, "{got} against {want}");
+        }
+    }
 }

@@ -56,11 +56,22 @@ pub struct LqSettings {
     /// that an exhaust opening that meets more gas than it was told and stalls up to 1 mm off
     /// the seat is still pulled in (a flight on plan is far faster than the capture speed there).
     pub capture_gap_m: f64,
+    /// Inside the capture gap, an estimated speed below this fraction of the plan's there (paced)
+    /// is a stall too: an exhaust opening short of energy (told 5 % less blowdown than it
+    /// meets) turns back at about 0.5 mm, where the magnet can no longer pull it in once the
+    /// speed has fallen to the capture speed; caught while it still moves at half the plan's
+    /// speed, it lands (hard and late, but on its seat).
+    pub capture_fraction_of_plan: f64,
     /// Closer to the seat than this, the catching flux is not let fall below the flux at which
     /// the model's magnet balances its springs [m]: a flight braked by taking the flux away
     /// (one faster than planned, an exhaust valve the blowdown pushed less than expected)
     /// would touch without the force to stay, and bounce.
     pub floor_gap_m: f64,
+    /// The floor's force as a multiple of the model's springs there: the plant's magnet may be
+    /// a few percent weaker than the model's (the paper scenario spreads it by 5 %), and a
+    /// floor at the bare balance let one engine valve of five seeds bounce on 3 of 200
+    /// closings once the observer followed the speed closely enough to brake hard.
+    pub floor_margin: f64,
     pub observer: ObserverGains,
     /// Learn the feedforward from cycle to cycle.
     pub learning: bool,
@@ -92,7 +103,9 @@ impl Default for LqSettings {
             pace_mark_m: 2.0e-3,
             capture_velocity_mps: 0.2,
             capture_gap_m: 1.0e-3,
+            capture_fraction_of_plan: 0.5,
             floor_gap_m: 45e-6,
+            floor_margin: 1.05,
             observer: ObserverGains::default(),
             learning: false,
             learning_window_m: 1.0e-3,
@@ -952,7 +965,12 @@ impl ValveController {
         // flux then: a fast approach is inside the floor's gap a sample before the estimate is.
         let gap_then = z0 - s_then;
         if self.motion_seen && gap_then < settings.floor_gap_m {
-            let springs = 2.0 * self.model.mechanical.spring_n_per_m * pace * pace * s_then;
+            let springs = settings.floor_margin
+                * 2.0
+                * self.model.mechanical.spring_n_per_m
+                * pace
+                * pace
+                * s_then;
             let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_then, springs);
             let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - flux_then);
             u = u.max(u_floor);
@@ -963,7 +981,8 @@ impl ValveController {
         if self.flight.capturing
             || (gap_hat < settings.capture_gap_m
                 && self.motion_seen
-                && v_hat < settings.capture_velocity_mps)
+                && (v_hat < settings.capture_velocity_mps
+                    || v_hat < settings.capture_fraction_of_plan * v_ref))
         {
             self.flight.capturing = true;
             if !self.flight.arrived && gap_hat > CAPTURE_COUNTS_GAP_M {

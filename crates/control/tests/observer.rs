@@ -35,8 +35,9 @@ fn converges_from_a_wrong_initial_state_with_the_position_sensor_alone() {
         current_correction_per_s: 0.0,
         ..ObserverGains::default()
     };
+    // The start is 1 mm off; the first correction (1 - exp(-3 w dt) of the error) leaves 0.4 mm.
     let (e_pos, e_vel) = errors_after(gains, 0.0, 0.1e-3);
-    assert!(e_pos > 0.5e-3, "the start is wrong by about 1 mm: {e_pos}");
+    assert!(e_pos > 0.3e-3, "the start is wrong by about 1 mm: {e_pos}");
     let (e_pos, e_vel_late) = errors_after(gains, 3e-3, 6e-3);
     assert!(e_pos < 15e-6, "position error after 3 ms: {e_pos} m");
     assert!(

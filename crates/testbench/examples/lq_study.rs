@@ -4,8 +4,9 @@
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
-//! margin), boost_mm, boost_v, capture (m/s), capture_mm, switch_mm, near_v, near_i, far_i, target (learning
-//! m/s), gain (learning).
+//! margin), boost_mm, boost_v, capture (m/s), capture_mm, switch_mm, near_v, near_i, far_i, obs_w (observer
+//! bandwidth rad/s), obs_i (observer current correction 1/s), target (learning m/s), gain
+//! (learning).
 
 use camless_control::ControllerKind;
 use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
@@ -55,9 +56,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
                 "capture_mm" => s.capture_gap_m = v * 1e-3,
+                "capture_fraction" => s.capture_fraction_of_plan = *v,
                 "floor_um" => s.floor_gap_m = v * 1e-6,
+                "floor_margin" => s.floor_margin = *v,
                 "switch_mm" => s.switch_gap_m = v * 1e-3,
                 "near_v" => s.near.velocity_mps = *v,
+                "obs_w" => s.observer.bandwidth_rad_s = *v,
+                "obs_i" => s.observer.current_correction_per_s = *v,
                 "near_i" => s.near.current_a = *v,
                 "far_i" => s.far.current_a = *v,
                 "target" => s.learning_target_mps = *v,
