@@ -152,6 +152,9 @@ pub struct Observer {
     state: ObservedState,
     /// Integration substeps per sample (RK4).
     substeps: u32,
+    /// [`ObserverGains::per_sample`] with the sample period and bandwidth they were computed
+    /// for (both fixed in a controller; the exponential is not worth a call every sample).
+    per_sample: (f64, f64, [f64; 3]),
 }
 
 impl Observer {
@@ -164,6 +167,7 @@ impl Observer {
             disturbance: 0.0,
             state: ObservedState::default(),
             substeps: 5,
+            per_sample: (0.0, 0.0, [0.0; 3]),
         };
         o.reset(seat, 0.0, 0.0);
         o
@@ -268,7 +272,12 @@ impl Observer {
         // While resting on a seat the model is right by construction (the seat holds it).
         let resting = self.y[0].abs() >= z0 && e.abs() < 20e-6;
         if !resting {
-            let [l1, l2, l3] = self.gains.per_sample(dt);
+            let w = self.gains.bandwidth_rad_s;
+            let (dt0, w0, _) = self.per_sample;
+            if dt0.to_bits() != dt.to_bits() || w0.to_bits() != w.to_bits() {
+                self.per_sample = (dt, w, self.gains.per_sample(dt));
+            }
+            let [l1, l2, l3] = self.per_sample.2;
             self.y[0] += l1 * e;
             self.y[1] += l2 * e;
             self.disturbance += l3 * e;

@@ -25,8 +25,9 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// The controller plans for this multiple of the blowdown the scheduler's profile gives. Too
 /// little, and a flight short of energy stalls off the seat; too much, and it arrives too fast
 /// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
-/// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2: 0.95:
-/// 282 / 2, 1.0: 0 / 0, 1.05: 168 / 61, 1.1: 1295 / 1488 (bounces); 0.95 gave 609 / 2
+/// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2, with this
+/// constant changed: 0.95: 159 / 0, 1.0: 0 / 0, 1.05: 83 / 80, 1.1: 700 / 862 (bounces). With
+/// the observer of commit c3c8198: 282 / 2, 0 / 0, 168 / 61 and 1295 / 1488; 0.95 gave 609 / 2
 /// before the capture reached 1 mm off the seat. The law flies its plan closely
 /// (docs/control.md): it needs no more than the profile. The law of commit 9d8eb18, which
 /// built the catching flux 0.25 ms late, needed 1.1.
@@ -142,9 +143,12 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// The contact velocity an engine valve's catching plan asks for [m/s], harder than the
 /// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
 /// micrometres vary from one flight to the next, and the touch is what times a closing. On
-/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2: plans of 0.2 m/s
-/// gave a timing error p99 of 2.30 / 1.99 deg (contact 0.315 / 0.305 m/s), 0.25 m/s 1.80 / 1.06
-/// deg (0.347 / 0.337 m/s), 0.3 m/s 0.80 / 0.69 deg (0.383 / 0.372 m/s).
+/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, with this
+/// constant changed: plans of 0.2 m/s gave a timing error p99 of 1.32 / 1.63 deg (contact
+/// 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg
+/// (0.361 / 0.339 m/s); 0.25 also failed none of seeds 3-5 (p99 0.78, 0.77, 0.86 deg) but
+/// leaves little of the 1 degree. Before the observer's poles were placed in sampled time
+/// (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and 0.80 / 0.69 deg.
 pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
 
 /// The controller configuration of an engine valve: `controller`'s, with the engine's
