@@ -16,6 +16,37 @@ use std::time::{Duration, Instant};
 pub const STALL_S: f64 = 10e-3;
 /// How long the watching thread asks to sleep.
 const NAP: Duration = Duration::from_millis(2);
+/// Real-time (SCHED_FIFO) priorities (Linux's 1-99): the valve processes of
+/// a real-time run at the lowest, so the machine's other work cannot hold a batch back, and the
+/// watch above them, so no process of the run can delay it either.
+const VALVE_PRIORITY: u8 = 1;
+const WATCH_PRIORITY: u8 = 10;
+
+/// Puts the calling thread under SCHED_FIFO at `priority`; false where that is not permitted
+/// (it then stays at the normal priority).
+fn set_fifo(priority: u8) -> bool {
+    let Ok(value) = thread_priority::ThreadPriorityValue::try_from(priority) else {
+        return false;
+    };
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        thread_priority::ThreadPriority::Crossplatform(value),
+        thread_priority::ThreadSchedulePolicy::Realtime(
+            thread_priority::RealtimeThreadSchedulePolicy::Fifo,
+        ),
+    )
+    .is_ok()
+}
+
+/// A valve process of a real-time run: its thread at the lowest real-time priority, where
+/// permitted (root or CAP_SYS_NICE; else the normal priority, said on stderr). Its batches
+/// block on the WaitSet between transitions, so it never holds a core it does not use; a
+/// spinning process (`--wait spin`) must not be given it.
+pub fn run_at_realtime_priority() {
+    if !set_fifo(VALVE_PRIORITY) {
+        eprintln!("camless: real-time priority not permitted; the valve runs at normal priority");
+    }
+}
 
 /// What the watching thread saw.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -65,14 +96,7 @@ impl StallWatch {
         let thread = std::thread::Builder::new()
             .name("stall-watch".into())
             .spawn(move || {
-                let realtime = thread_priority::set_thread_priority_and_policy(
-                    thread_priority::thread_native_id(),
-                    thread_priority::ThreadPriority::Min,
-                    thread_priority::ThreadSchedulePolicy::Realtime(
-                        thread_priority::RealtimeThreadSchedulePolicy::Fifo,
-                    ),
-                )
-                .is_ok();
+                let realtime = set_fifo(WATCH_PRIORITY);
                 let t0 = Instant::now();
                 let mut stalls = Stalls {
                     realtime,

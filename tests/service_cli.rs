@@ -208,6 +208,24 @@ fn valve_pid(launcher: u32, valve: &str) -> Option<i32> {
         .map(|(pid, _)| pid)
 }
 
+/// Linux's SCHED_FIFO.
+const SCHED_FIFO: u32 = 1;
+
+/// The scheduling policy of process `pid` (field 41 of /proc/PID/stat).
+fn scheduling_policy(pid: i32) -> u32 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // Fields after the command name (which may hold spaces) start at field 3.
+    let after = &stat[stat.rfind(')').unwrap() + 2..];
+    after.split(' ').nth(41 - 3).unwrap().parse().unwrap()
+}
+
+/// The effective user id of this test process.
+fn effective_uid() -> u32 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let line = status.lines().find(|l| l.starts_with("Uid:")).unwrap();
+    line.split_whitespace().nth(2).unwrap().parse().unwrap()
+}
+
 /// The pid of the scheduler process of a run.
 fn scheduler_pid(launcher: u32) -> Option<i32> {
     children(launcher)
@@ -280,6 +298,9 @@ fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
     let mut log = until_ready(&rx);
     std::thread::sleep(Duration::from_secs(2));
     assert!(child.try_wait().unwrap().is_none(), "up ended by itself");
+    // A flying valve process runs at the lowest real-time priority where that is permitted.
+    let valve = valve_pid(child.id(), "c1.in1").expect("the valve process of c1.in1");
+    let policy = scheduling_policy(valve);
     let status = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -292,6 +313,11 @@ fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
     let log = log.join("\n");
     assert!(output.status.success(), "{log}");
     assert!(log.contains("stopping"), "{log}");
+    if effective_uid() == 0 {
+        assert_eq!(policy, SCHED_FIFO, "{log}");
+    } else {
+        assert!(log.contains("real-time priority not permitted"), "{log}");
+    }
     // The machine's stalls and steal time are reported beside the valves' missed deadlines.
     assert!(
         log.lines()

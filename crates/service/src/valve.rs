@@ -25,7 +25,7 @@ use crate::spec::{Clock, RunSpec};
 use crate::ServiceError;
 
 /// How a valve process runs.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub struct ValveOptions {
     /// The process was restarted after a crash: it finds the armature at rest in the neutral
     /// position and starts up onto the closed seat before it flies anything; events whose
@@ -45,6 +45,11 @@ pub struct ValveOptions {
     /// Publish every transition's loop as trace batches (for dashboards and recorders; costs
     /// some CPU per transition, changes no result).
     pub trace: bool,
+    /// Called once, when the controller is designed and the valve is about to fly its first
+    /// event: a real-time run's binary raises the process to real-time priority here (the
+    /// design's seconds of CPU at that priority would trip the kernel's real-time throttling,
+    /// which stops every real-time thread for tens of milliseconds).
+    pub on_ready: Option<fn()>,
 }
 
 impl Default for ValveOptions {
@@ -56,6 +61,7 @@ impl Default for ValveOptions {
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
             trace: false,
+            on_ready: None,
         }
     }
 }
@@ -295,6 +301,9 @@ fn drive<T: Transport, A: ValveActuator>(
         st.health_state = HealthState::Holding;
     }
     st.heartbeat(ports, options, true);
+    if let Some(ready) = options.on_ready {
+        ready();
+    }
 
     // Half an event done: the opening flown, the closing not yet (real time).
     let mut opened = false;
