@@ -106,6 +106,10 @@ impl GasBelief {
 pub struct ReferencePlan {
     /// Contact velocity the model should land with [m/s].
     pub contact_velocity_mps: f64,
+    /// The contact velocity of the openings (towards the lower seat) where it differs [m/s]:
+    /// an engine times an opening by its departure and a closing by its touch, so only the
+    /// closing pays for a soft landing in timing.
+    pub opening_contact_velocity_mps: Option<f64>,
     /// Catching force at the touch as a multiple of the springs' force on the seat.
     pub holding_margin: f64,
     /// Gap at which the flux starts to rise from the coasting to the touch flux [m].
@@ -119,10 +123,24 @@ pub struct ReferencePlan {
     pub holding_current_a: f64,
 }
 
+impl ReferencePlan {
+    /// The plan of the transitions towards `to`: the openings' contact velocity where given.
+    pub fn towards(&self, to: Seat) -> ReferencePlan {
+        match (to, self.opening_contact_velocity_mps) {
+            (Seat::Lower, Some(v)) => ReferencePlan {
+                contact_velocity_mps: v,
+                ..*self
+            },
+            _ => *self,
+        }
+    }
+}
+
 impl Default for ReferencePlan {
     fn default() -> Self {
         Self {
             contact_velocity_mps: 0.2,
+            opening_contact_velocity_mps: None,
             holding_margin: 1.1,
             boost_gap_m: 0.6e-3,
             boost_voltage_v: 150.0,

@@ -210,7 +210,8 @@ impl LqDesign {
             // Two passes: a plan flown with a plain flux loop gives the operating points of the
             // Riccati designs; the final plan is flown with the designed flux gains, which the
             // controller then runs.
-            let first = Reference::plan(model, to, &settings.plan, &first_loop)
+            let plan = settings.plan.towards(to);
+            let first = Reference::plan(model, to, &plan, &first_loop)
                 .map_err(|source| DesignError::Reference { to, source })?;
             let (far, near) = Self::gains(model, to, &settings, &first, dt)?;
             let flux_loop = FluxLoop {
@@ -218,7 +219,7 @@ impl LqDesign {
                 near_gain_v_per_wb: near.k[2],
                 ..first_loop
             };
-            let reference = Reference::plan(model, to, &settings.plan, &flux_loop)
+            let reference = Reference::plan(model, to, &plan, &flux_loop)
                 .map_err(|source| DesignError::Reference { to, source })?;
             let cross = |s_mark: f64| {
                 let k = reference

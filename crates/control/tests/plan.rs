@@ -59,3 +59,29 @@ fn a_plan_that_would_creep_lands_harder_and_flies() {
     let closing = &with_gas.direction(Seat::Upper).reference;
     assert!((closing.contact_velocity_mps - asked).abs() < 0.01);
 }
+
+#[test]
+fn the_openings_may_be_planned_softer_than_the_closings() {
+    // An engine times an opening by its departure and a closing by its touch: the plan of the
+    // openings (towards the lower seat) takes its own contact velocity.
+    let mut settings = LqSettings::default();
+    settings.plan.contact_velocity_mps = 0.3;
+    settings.plan.opening_contact_velocity_mps = Some(0.15);
+    let d = LqDesign::new(&ActuatorParams::default(), settings, 20_000.0, 50e-6).unwrap();
+    let (opening, closing) = (
+        &d.direction(Seat::Lower).reference,
+        &d.direction(Seat::Upper).reference,
+    );
+    assert!(
+        (opening.contact_velocity_mps - 0.15).abs() < 0.02,
+        "{}",
+        opening.contact_velocity_mps
+    );
+    assert!(
+        (closing.contact_velocity_mps - 0.3).abs() < 0.03,
+        "{}",
+        closing.contact_velocity_mps
+    );
+    // A softer landing takes longer.
+    assert!(opening.transition_s > closing.transition_s);
+}

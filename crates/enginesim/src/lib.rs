@@ -31,8 +31,8 @@ use serde::Serialize;
 mod valve;
 pub use valve::{
     engine_controller_config, first_planned_gas, plain_world, valve_bench, valve_world,
-    EventTargets, ValveRunner, BLOWDOWN_PLAN_MARGIN, ENGINE_PLAN_CONTACT_MPS, ESTIMATE_GAIN,
-    MIN_WINDOW_S,
+    EventTargets, ValveRunner, BLOWDOWN_PLAN_MARGIN, ENGINE_OPENING_PLAN_CONTACT_MPS,
+    ENGINE_PLAN_CONTACT_MPS, ESTIMATE_GAIN, MIN_WINDOW_S,
 };
 
 /// Most cycles one simulation runs.

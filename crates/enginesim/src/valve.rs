@@ -151,12 +151,24 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and 0.80 / 0.69 deg.
 pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
 
+/// The contact velocity an engine valve's opening plan asks for [m/s]: an opening is timed by
+/// its departure, so its landing on the open seat can be softer without costing timing.
+/// Measured on the I4 as above (seeds 1-5): the intake openings land at 0.201 m/s (seed 1)
+/// instead of 0.332 with the closings' 0.3, the timing error p99 is the same to 0.01 deg, no
+/// transition fails. With this constant at 0.1: 0.172 m/s, but at 3000 rpm (seed 1, 100
+/// cycles) one intake opening took 4.7 ms and was not resting on its seat at the end of its
+/// window (3 failures with the events after it; none at 0.15 or 0.3). The exhaust openings
+/// do not change: against the blowdown their plan asks for a harder landing until it flies
+/// instead of creeping (0.45 m/s, docs/control.md).
+pub const ENGINE_OPENING_PLAN_CONTACT_MPS: f64 = 0.15;
+
 /// The controller configuration of an engine valve: `controller`'s, with the engine's
-/// [`ENGINE_PLAN_CONTACT_MPS`].
+/// [`ENGINE_PLAN_CONTACT_MPS`] and [`ENGINE_OPENING_PLAN_CONTACT_MPS`].
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
     let mut config = controller.config();
     if let ControllerKind::Lq(settings) = &mut config.kind {
         settings.plan.contact_velocity_mps = ENGINE_PLAN_CONTACT_MPS;
+        settings.plan.opening_contact_velocity_mps = Some(ENGINE_OPENING_PLAN_CONTACT_MPS);
     }
     config
 }

@@ -183,7 +183,7 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     let p99 = t.timing_error_p99_deg.expect("timing");
     assert!(p99 <= 1.0, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.42, "mean contact velocity {v} m/s");
+    assert!(v < 0.36, "mean contact velocity {v} m/s");
     assert!(
         report.valves.iter().all(|v| v.closed_at_end),
         "{:?}",
