@@ -387,7 +387,8 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
 
 /// A real-time valve process, designed and about to fly: at real-time priority where permitted.
 fn realtime_valve() {
-    crate::stall::run_at_realtime_priority();
+    // Not permitted: the launcher's report line says so once (its watch gets the same answer).
+    let _ = crate::stall::run_at_realtime_priority();
 }
 
 /// Back-off of the first restart of a valve process; doubles up to [`MAX_BACKOFF`].

@@ -39,13 +39,12 @@ fn set_fifo(priority: u8) -> bool {
 }
 
 /// A valve process of a real-time run: its thread at the lowest real-time priority, where
-/// permitted (root or CAP_SYS_NICE; else the normal priority, said on stderr). Its batches
-/// block on the WaitSet between transitions, so it never holds a core it does not use; a
-/// spinning process (`--wait spin`) must not be given it.
-pub fn run_at_realtime_priority() {
-    if !set_fifo(VALVE_PRIORITY) {
-        eprintln!("camless: real-time priority not permitted; the valve runs at normal priority");
-    }
+/// permitted (root or CAP_SYS_NICE; else it stays at the normal priority, as the launcher's
+/// watch does, whose report line says which it got). Its batches block on the WaitSet between
+/// transitions, so it never holds a core it does not use; a spinning process (`--wait spin`)
+/// must not be given it. Returns whether it was.
+pub fn run_at_realtime_priority() -> bool {
+    set_fifo(VALVE_PRIORITY)
 }
 
 /// What the watching thread saw.

@@ -316,7 +316,8 @@ fn sigterm_stops_a_real_time_run_in_order_and_cleans_up() {
     if effective_uid() == 0 {
         assert_eq!(policy, SCHED_FIFO, "{log}");
     } else {
-        assert!(log.contains("real-time priority not permitted"), "{log}");
+        // Not permitted here: the launcher's watch says it ran at the normal priority.
+        assert!(log.contains("at normal priority"), "{log}");
     }
     // The machine's stalls and steal time are reported beside the valves' missed deadlines.
     assert!(
