@@ -63,9 +63,9 @@ pub struct LqSettings {
     /// speed, it lands (hard and late, but on its seat).
     pub capture_fraction_of_plan: f64,
     /// Closer to the seat than this, the catching flux is not let fall below the flux at which
-    /// the model's magnet balances its springs [m]: a flight braked by taking the flux away
-    /// (one faster than planned, an exhaust valve the blowdown pushed less than expected)
-    /// would touch without the force to stay, and bounce.
+    /// the model's magnet pulls `floor_margin` times its springs [m]: a flight braked by taking
+    /// the flux away (one faster than planned, an exhaust valve the blowdown pushed less than
+    /// expected) would touch without the force to stay, and bounce.
     pub floor_gap_m: f64,
     /// The floor's force as a multiple of the model's springs there: the plant's magnet may be
     /// a few percent weaker than the model's (the paper scenario spreads it by 5 %), and a
