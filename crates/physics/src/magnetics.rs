@@ -64,15 +64,7 @@ impl MagnetParams {
     pub fn force_chi1_chi2(&self, gap: f64, current: f64) -> (f64, f64, f64) {
         let gap = gap.max(0.0);
         let (f, df, saturated_by) = self.force_parts(gap, current);
-        let lin = self.k1_h_m / (self.k2_m + gap) - self.k3_h;
-        let chi2 = match saturated_by {
-            None => lin,
-            Some(excess) => {
-                let lmin = self.chi2_min(gap);
-                (lin - lmin) * (-self.chi2_decay_per_a * excess).exp() + lmin
-            }
-        };
-        (f, df, chi2)
+        (f, df, self.chi2_past_onset(gap, saturated_by))
     }
 
     /// Force and chi1 at a gap already clamped to >= 0, and by how much |i| exceeds the
@@ -146,13 +138,23 @@ impl MagnetParams {
     pub fn chi2(&self, gap: f64, current: f64) -> f64 {
         let gap = gap.max(0.0);
         let a = current.abs();
-        let lin = self.chi2_linear(gap);
         let ix = self.saturation_current(gap);
-        if !self.saturation || a <= ix {
-            return lin;
+        let excess = (self.saturation && a > ix).then(|| a - ix);
+        self.chi2_past_onset(gap, excess)
+    }
+
+    /// chi2 at a gap already clamped to >= 0, `excess` the amount |i| exceeds the saturation
+    /// onset by (None below it, or without saturation): eq. 9 above the onset, eq. 8 below.
+    #[inline]
+    fn chi2_past_onset(&self, gap: f64, excess: Option<f64>) -> f64 {
+        let lin = self.chi2_linear(gap);
+        match excess {
+            None => lin,
+            Some(excess) => {
+                let lmin = self.chi2_min(gap);
+                (lin - lmin) * (-self.chi2_decay_per_a * excess).exp() + lmin
+            }
         }
-        let lmin = self.chi2_min(gap);
-        (lin - lmin) * (-self.chi2_decay_per_a * (a - ix)).exp() + lmin
     }
 
     /// This magnet without saturation: the paper's simplified model (for P8).
