@@ -361,9 +361,8 @@ pub struct Session<'a> {
     held: Measurement,
     pending: VecDeque<(f64, CoilCommand)>,
     active: CoilCommand,
+    /// The scenario's gas force acts (an opening, until its touch).
     gas_on: bool,
-    /// Integral of the lift fraction over the time since the gas came on [s] (a blowdown
-    /// decays with it).
     seat: Seat,
     /// Late-failure deadlines from the command [s], (opening, closing); `None`: the scenario's.
     deadlines_s: Option<(f64, f64)>,
@@ -668,17 +667,17 @@ impl<'a> Session<'a> {
     /// blowdown decays inside the plant's steps, with the exposure it integrates).
     fn input(&self) -> PlantInput {
         let z0 = self.plant.params.mechanical.half_travel_m;
-        let gas = &self.scenario.gas;
-        let (gas_force_n, blowdown_tau_s) = match (self.gas_on, gas.blowdown) {
-            (false, _) => (0.0, 0.0),
-            (true, Some(b)) => (b.force_n, b.tau_ms * 1e-3),
-            (true, None) => (gas.at(z0 - self.plant.state.position_m), 0.0),
+        let gas = if self.gas_on {
+            self.scenario
+                .gas
+                .plant_input(z0 - self.plant.state.position_m)
+        } else {
+            PlantInput::default()
         };
         PlantInput {
             voltage_upper_v: self.active.voltage_upper_v,
             voltage_lower_v: self.active.voltage_lower_v,
-            gas_force_n,
-            blowdown_tau_s,
+            ..gas
         }
     }
 

@@ -5,7 +5,7 @@
 //! what differs; the merged table is then read strictly (unknown fields rejected) and every value
 //! is checked with an error naming the field, the value and the allowed range.
 
-use camless_physics::{ActuatorParams, DriveMode, ParamError, SensorParams};
+use camless_physics::{ActuatorParams, DriveMode, ParamError, PlantInput, SensorParams};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -133,11 +133,24 @@ impl GasForce {
     }
 
     /// The force at `lift_m` from the closed seat [N], `open_area_s` (the integral of the lift
-    /// fraction over the time since the command, [`BlowdownGas`]) into the opening.
+    /// fraction over the time since the command, [`BlowdownGas`]) into the opening: what the
+    /// plant makes of [`GasForce::plant_input`].
     pub fn at_after(&self, lift_m: f64, open_area_s: f64) -> f64 {
-        match self.blowdown {
-            Some(b) => b.force_n * (-open_area_s / (b.tau_ms * 1e-3)).exp(),
-            None => self.at(lift_m),
+        self.plant_input(lift_m).gas_force_at(open_area_s)
+    }
+
+    /// The gas part of the plant's input with the valve at `lift_m` (coil voltages 0): a
+    /// blowdown as its force at the command and its time constant, which the plant decays with
+    /// the exposure it integrates inside its steps; otherwise the force there.
+    pub fn plant_input(&self, lift_m: f64) -> PlantInput {
+        let (gas_force_n, blowdown_tau_s) = match self.blowdown {
+            Some(b) => (b.force_n, b.tau_ms * 1e-3),
+            None => (self.at(lift_m), 0.0),
+        };
+        PlantInput {
+            gas_force_n,
+            blowdown_tau_s,
+            ..PlantInput::default()
         }
     }
 
