@@ -139,7 +139,7 @@ impl MagnetParams {
         let gap = gap.max(0.0);
         let a = current.abs();
         let ix = self.saturation_current(gap);
-        let excess = (self.saturation && a > ix).then(|| a - ix);
+        let excess = (self.saturation && a > ix).then_some(a - ix);
         self.chi2_past_onset(gap, excess)
     }
 
