@@ -3,10 +3,10 @@
 //!
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
-//! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding
-//! margin), boost_mm, boost_v, capture (m/s), capture_mm, switch_mm, near_v, near_i, far_i, obs_w (observer
-//! bandwidth rad/s), obs_i (observer current correction 1/s), target (learning m/s), gain
-//! (learning).
+//! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
+//! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
+//! floor_um, floor_margin, switch_mm, near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
+//! obs_i (observer current correction 1/s), target (learning m/s), gain (learning).
 
 use camless_control::ControllerKind;
 use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
@@ -79,12 +79,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             camless_physics::Seat::Upper,
         )?;
         for k in 0..2 * cycles {
+            // Only the transition asked for is traced (a trace observes, it changes nothing).
+            let traced = trace_file.as_ref().filter(|_| trace_at == Some(k));
             let mut trace = camless_testbench::runner::TransitionTrace::default();
-            let o = session.transition(Some(&mut trace));
-            if let (Some(path), Some(at)) = (&trace_file, trace_at) {
-                if at == k {
-                    write_trace(path, &trace)?;
-                }
+            let o = session.transition(traced.is_some().then_some(&mut trace));
+            if let Some(path) = traced {
+                write_trace(path, &trace)?;
             }
             println!(
                 "{k:3} {:?}: v {} t {} {} err {:?} learned up {:.2} mWb low {:.2} mWb",
