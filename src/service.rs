@@ -369,7 +369,7 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
         lead: Duration::from_secs_f64(args.run.lead_ms * 1e-3),
         trace: args.run.trace,
         on_ready: (args.run.clock == ClockArg::Real && args.run.wait == WaitArg::Waitset)
-            .then_some(realtime_valve as fn()),
+            .then_some(crate::stall::run_at_realtime_priority as fn()),
         ..ValveOptions::default()
     };
     let summary = run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;
@@ -383,12 +383,6 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
         );
     }
     Ok(())
-}
-
-/// A real-time valve process, designed and about to fly: at real-time priority where permitted.
-fn realtime_valve() {
-    // Not permitted: the launcher's report line says so once (its watch gets the same answer).
-    let _ = crate::stall::run_at_realtime_priority();
 }
 
 /// Back-off of the first restart of a valve process; doubles up to [`MAX_BACKOFF`].

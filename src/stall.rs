@@ -12,7 +12,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// A wake-up this much later than asked is a stall [s]: above the scheduler's batch jitter,
-/// below its 15 ms lead, so a stall that can cost a deadline is always counted.
+/// below the valves' 15 ms lead. Shorter hiccups can still cost deadlines (after one, all the
+/// valves due queue for the two cores; docs/service.md has a run that missed 5 with no stall
+/// counted), so a run without stalls is not proof that the machine kept up.
 pub const STALL_S: f64 = 10e-3;
 /// How long the watching thread asks to sleep.
 const NAP: Duration = Duration::from_millis(2);
@@ -42,9 +44,10 @@ fn set_fifo(priority: u8) -> bool {
 /// permitted (root or CAP_SYS_NICE; else it stays at the normal priority, as the launcher's
 /// watch does, whose report line says which it got). Its batches block on the WaitSet between
 /// transitions, so it never holds a core it does not use; a spinning process (`--wait spin`)
-/// must not be given it. Returns whether it was.
-pub fn run_at_realtime_priority() -> bool {
-    set_fifo(VALVE_PRIORITY)
+/// must not be given it.
+pub fn run_at_realtime_priority() {
+    // Not permitted: the launcher's report line says so once (its watch gets the same answer).
+    let _ = set_fifo(VALVE_PRIORITY);
 }
 
 /// What the watching thread saw.
