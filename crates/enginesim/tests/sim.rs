@@ -194,8 +194,9 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
 #[test]
 fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
     // Valve c4.ex1 (index 14, seed 1) told 5 % less blowdown than its cylinder gives: its
-    // openings stall between 0.5 and 1 mm off the open seat. The capture reaches 1 mm
-    // (`LqSettings::capture_gap_m`) and pulls every one of them in; at the near stage's 0.5 mm
+    // openings turn back about 0.5 mm off the open seat. The capture reaches 1 mm
+    // (`LqSettings::capture_gap_m`) and, taking half the plan's speed there for a stall
+    // (`capture_fraction_of_plan`), pulls every one of them in; at the near stage's 0.5 mm
     // none of them arrives.
     use camless_engine::{OperatingPoint, ValveKind};
     use camless_enginesim::{first_planned_gas, plain_world, valve_world};
