@@ -33,6 +33,9 @@ pub const EVENT_TIME_TOLERANCE_S: f64 = 1e-12;
 pub const MIN_ADAPTIVE_STEP_S: f64 = 1e-10;
 /// The fixed RK4 step that crosses a discontinuity the error control cannot pass [s].
 pub const FALLBACK_STEP_S: f64 = 1e-7;
+/// A seated coil is solved exactly where its inductance is constant to this fraction over the
+/// step (far below the 1e-9 a Dormand-Prince step is held to).
+pub const SEATED_EXACT_REL_TOL: f64 = 1e-13;
 
 /// One of the two seats (pole faces) that end the travel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -395,6 +398,8 @@ pub struct Actuator {
     pub rejected_steps: u64,
     /// Steps taken (accepted), for cost measurements.
     pub accepted_steps: u64,
+    /// Of those, seated steps solved exactly ([`Actuator::seated_exact`]).
+    pub exact_steps: u64,
     /// Extremes over the accepted steps since the last [`Actuator::take_excursion`].
     excursion: Excursion,
     /// The state terms at the end of the last adaptive step: the first stage of the next one.
@@ -459,6 +464,7 @@ impl Actuator {
             adaptive_step_s,
             rejected_steps: 0,
             accepted_steps: 0,
+            exact_steps: 0,
             excursion: Excursion::at(&state),
             last_terms: None,
         }
@@ -484,12 +490,21 @@ impl Actuator {
                 } => {
                     // A seated armature does not move: only the coil currents evolve, smoothly,
                     // and the seat force is checked at the step end, so the error control alone
-                    // sets the step (the cap is for locating events in flight).
-                    let cap = match self.state.contact {
-                        Contact::Free => max_step_s,
-                        Contact::Seated(_) => remaining,
-                    };
-                    self.adaptive_step(remaining, tolerance, cap, input)
+                    // sets the step (the cap is for locating events in flight). Where each coil
+                    // keeps one inductance over the step, the step is solved exactly instead.
+                    match self.state.contact {
+                        Contact::Free => {
+                            self.adaptive_step(remaining, tolerance, max_step_s, input)
+                        }
+                        Contact::Seated(_) => match self.seated_exact(remaining, input) {
+                            Some(y1) => {
+                                self.exact_steps += 1;
+                                self.last_terms = None;
+                                (remaining, y1)
+                            }
+                            None => self.adaptive_step(remaining, tolerance, remaining, input),
+                        },
+                    }
                 }
             };
             self.accepted_steps += 1;
@@ -499,7 +514,8 @@ impl Actuator {
         events
     }
 
-    /// One step of the configured method from the current state, without committing it.
+    /// One step of the configured method from the current state, without committing it (the
+    /// seated exact solution where [`Actuator::advance`] would take it).
     fn step(&self, h: f64, u: &PlantInput) -> Vector {
         let p = &self.params;
         let c = self.state.contact;
@@ -507,8 +523,73 @@ impl Actuator {
         let y0 = self.state.vector();
         match self.method {
             Method::Rk4 { .. } => rk4_step(&f, &y0, h),
-            Method::DormandPrince { .. } => dopri5_step(&f, &y0, h).0,
+            Method::DormandPrince { .. } => {
+                let exact = match c {
+                    Contact::Seated(_) => self.seated_exact(h, u),
+                    Contact::Free => None,
+                };
+                exact.unwrap_or_else(|| dopri5_step(&f, &y0, h).0)
+            }
         }
+    }
+
+    /// The state `h` on, seated, if each coil keeps one inductance all the way: then its
+    /// current is the exact first-order response i(t) = i_inf + (i0 - i_inf) e^(-t R / L) to
+    /// the held voltage, i_inf = u / R, and the energy drawn its exact integral. That holds
+    /// below the saturation onset (chi2 is the linear inductance) and far enough above it that
+    /// chi2 is chi2_min to [`SEATED_EXACT_REL_TOL`] (a holding current at the seat: 0.4 A is
+    /// 0.29 A past the onset, where the excess term is 1e-61 of chi2_min). The response is
+    /// monotone, so both ends in one regime put the whole step in it. `None` where a coil
+    /// crosses or nears the onset (a release pulse, a current rising to hold): the adaptive
+    /// step takes those. Most of an engine valve's life is held on a seat; one exact step per
+    /// sample costs a few exponentials instead of a Dormand-Prince step's twelve.
+    fn seated_exact(&self, h: f64, u: &PlantInput) -> Option<Vector> {
+        let Contact::Seated(_) = self.state.contact else {
+            return None;
+        };
+        let p = &self.params;
+        let mag = &p.magnet;
+        let z0 = p.mechanical.half_travel_m;
+        let y0 = self.state.vector();
+        let z = y0[0];
+        let coil = |gap: f64, i0: f64, volts: f64| -> Option<(f64, f64)> {
+            let r = mag.resistance_ohm;
+            let i_inf = volts / r;
+            // i(h) and the integral of i over the step, for an inductance l.
+            let respond = |l: f64| {
+                let tau = l / r;
+                let decay = (-h / tau).exp_m1(); // e^(-h/tau) - 1, exact for short steps
+                let i1 = i0 + (i0 - i_inf) * decay;
+                let charge = i_inf * h - (i0 - i_inf) * tau * decay;
+                (i1, charge)
+            };
+            let lin = mag.chi2_linear(gap);
+            let (a0, ix) = (i0.abs(), mag.saturation_current(gap));
+            if !mag.saturation {
+                return Some(respond(lin));
+            }
+            if a0 <= ix {
+                let (i1, q) = respond(lin);
+                return (i1.abs() <= ix).then_some((i1, q));
+            }
+            let lmin = mag.chi2_min(gap);
+            // Past the onset by this much, chi2 is chi2_min to the tolerance.
+            let margin = ((lin - lmin) / (SEATED_EXACT_REL_TOL * lmin)).ln() / mag.chi2_decay_per_a;
+            let (i1, q) = respond(lmin);
+            let deep = |i: f64| i.abs() - ix >= margin;
+            (deep(i0) && deep(i1) && i0.signum() == i1.signum()).then_some((i1, q))
+        };
+        let (iu, qu) = coil(z0 - z, y0[2], u.voltage_upper_v)?;
+        let (il, ql) = coil(z0 + z, y0[3], u.voltage_lower_v)?;
+        let energy = u.voltage_upper_v * qu + u.voltage_lower_v * ql;
+        Some([
+            y0[0],
+            y0[1],
+            iu,
+            il,
+            y0[4] + energy,
+            y0[5] + lift_fraction(p, z) * h,
+        ])
     }
 
     fn adaptive_step(
@@ -702,6 +783,8 @@ mod tests {
     /// afresh; a magnet changed between intervals is not served stale terms.
     #[test]
     fn known_terms_change_no_bit() {
+        const HITS: usize = 243;
+        const EXACT: u64 = 156;
         let p = ActuatorParams::default();
         let method = Method::DormandPrince {
             tolerance: 1e-9,
@@ -732,7 +815,8 @@ mod tests {
             let y0 = reused.state.vector();
             let known = reused.last_terms;
             let hit = known.and_then(|t| t.at(&reused.params, reused.state.contact, &y0));
-            assert_eq!(hit.is_some(), k != 0 && k != 200, "reuse at {k}");
+            // Nothing to reuse at the start and after the magnet changed.
+            assert!(!(hit.is_some() && (k == 0 || k == 200)), "reuse at {k}");
             hits += usize::from(hit.is_some());
             fresh.last_terms = None;
             let (a, b) = (reused.advance(25e-6, &u), fresh.advance(25e-6, &u));
@@ -747,8 +831,10 @@ mod tests {
                 fresh.state.vector().map(f64::to_bits)
             );
         }
-        assert!(hits > 100, "{hits} reuses");
-        assert_eq!(hits, 398);
+        // Held at 1 A, deep in saturation, the first intervals of the release pulse are solved
+        // exactly (an exact step leaves no terms); the pulse crossing the onset, the flight and
+        // the landing are not, except once the armature rests on the lower seat again.
+        assert_eq!((hits, reused.exact_steps), (HITS, EXACT));
         // It flew: released from the upper seat, it ends bouncing on the lower one.
         assert!(reused.state.position_m < -0.99 * p.mechanical.half_travel_m);
     }

@@ -167,3 +167,64 @@ fn free_oscillation_frequency_matches_closed_form() {
         a.state.position_m
     );
 }
+
+/// A held valve as an engine sees it: a current loop's voltage, new every 50 us, on the upper
+/// coil at the seat, and the lower coil charging from zero at the full gap. Dormand-Prince
+/// solves such intervals exactly on the seat (each coil's inductance is constant there); the
+/// result must be the fine RK4 solution, and the holding current rising from zero through the
+/// saturation onset (0.112 A at the seat; exact from 0.18 A) must take adaptive steps there and
+/// agree too.
+#[test]
+fn seated_exact_steps_match_fine_rk4() {
+    let p = ActuatorParams::default();
+    let dp = Method::DormandPrince {
+        tolerance: 1e-9,
+        max_step_s: 50e-6,
+    };
+    let rk4 = Method::Rk4 { step_s: 0.05e-6 };
+    for (start_a, exact_expected) in [(0.4, true), (0.14, false)] {
+        let start = ActuatorState::held(&p, camless_physics::Seat::Upper, start_a);
+        let (mut a, mut b) = (Actuator::new(p, start, dp), Actuator::new(p, start, rk4));
+        for k in 0..200 {
+            // A loop holding about 0.4 A: 2 V and its ripple, a pull-in at the start.
+            let upper = if k < 10 {
+                20.0
+            } else {
+                2.0 + 0.5 * (k as f64 * 0.7).sin()
+            };
+            let u = PlantInput {
+                voltage_upper_v: upper,
+                voltage_lower_v: if k >= 100 { 30.0 } else { 0.0 },
+                gas_force_n: 0.0,
+                blowdown_tau_s: 0.0,
+            };
+            assert!(a.advance(50e-6, &u).is_empty() && b.advance(50e-6, &u).is_empty());
+        }
+        let (x, y) = (&a.state, &b.state);
+        assert_eq!(x.contact, y.contact);
+        for (what, p, q) in [
+            ("upper current", x.current_upper_a, y.current_upper_a),
+            ("lower current", x.current_lower_a, y.current_lower_a),
+            ("energy", x.energy_j, y.energy_j),
+        ] {
+            assert!(
+                (p - q).abs() <= 1e-9 * q.abs().max(1.0),
+                "{what} from {start_a} A: {p} exact, {q} RK4"
+            );
+        }
+        assert!(x.current_lower_a > 1.0, "the lower coil charged");
+        // From 0.4 A every interval stays deep in saturation: all exact. From 0.14 A the rise
+        // away from the onset is stepped, the rest exact.
+        assert_eq!(
+            a.exact_steps == 200,
+            exact_expected,
+            "{} exact",
+            a.exact_steps
+        );
+        assert!(
+            a.exact_steps > 150,
+            "{} exact from {start_a} A",
+            a.exact_steps
+        );
+    }
+}

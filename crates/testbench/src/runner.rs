@@ -32,9 +32,9 @@ const SETTLE_LIMIT_S: f64 = 50e-3;
 const TRACE_BEFORE_S: f64 = 0.5e-3;
 
 /// The integrator of the runner: Dormand-Prince at 1e-9 relative error, steps up to 50 us in
-/// flight (one controller sample; unbounded while seated). Over 20 runs it is within 1e-5 m/s
-/// and 1e-5 ms of RK4 at 0.1 us, closer than RK4 at 1 us, and about 6 times faster
-/// (docs/scenarios.md).
+/// flight (one controller sample; unbounded while seated, and exact where the seated coils'
+/// inductances are constant). Over 20 runs it is within 1e-5 m/s and 1e-5 ms of RK4 at 0.1 us,
+/// closer than RK4 at 1 us, and about 7 times faster (docs/scenarios.md).
 pub const DEFAULT_METHOD: Method = Method::DormandPrince {
     tolerance: 1e-9,
     max_step_s: 50e-6,
