@@ -542,7 +542,8 @@ impl Actuator {
     /// monotone, so both ends in one regime put the whole step in it. `None` where a coil
     /// crosses or nears the onset (a release pulse, a current rising to hold): the adaptive
     /// step takes those. Most of an engine valve's life is held on a seat; one exact step per
-    /// sample costs a few exponentials instead of a Dormand-Prince step's twelve.
+    /// sample costs two exponentials instead of a Dormand-Prince step's six evaluations of
+    /// both coils' inductances.
     fn seated_exact(&self, h: f64, u: &PlantInput) -> Option<Vector> {
         let Contact::Seated(_) = self.state.contact else {
             return None;

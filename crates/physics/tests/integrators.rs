@@ -171,9 +171,9 @@ fn free_oscillation_frequency_matches_closed_form() {
 /// A held valve as an engine sees it: a current loop's voltage, new every 50 us, on the upper
 /// coil at the seat, and the lower coil charging from zero at the full gap. Dormand-Prince
 /// solves such intervals exactly on the seat (each coil's inductance is constant there); the
-/// result must be the fine RK4 solution, and the holding current rising from zero through the
-/// saturation onset (0.112 A at the seat; exact from 0.18 A) must take adaptive steps there and
-/// agree too.
+/// result must be the fine RK4 solution. A holding current rising from just past the saturation
+/// onset (0.14 A; the onset is 0.112 A at the seat, exact steps start at 0.18 A) must take
+/// adaptive steps there and agree too.
 #[test]
 fn seated_exact_steps_match_fine_rk4() {
     let p = ActuatorParams::default();
