@@ -141,6 +141,16 @@ fn flux_derivatives_at(
     [y[1], f / mech.mass_kg, vu - r * iu, vl - r * il]
 }
 
+/// RK4 substeps per controller sample of the observer's model: 25 us at 20 kHz. In flux
+/// coordinates the model is slow (the springs' 1080 rad/s, the coil's R / chi2 at most
+/// 100 1/s), so its own integration error stays far below what the sensor resolves: over a
+/// release and 4 ms of flight without corrections, 0.06 um and 0.1 mm/s against 50 substeps
+/// (1 substep: 0.7 um, under the 1 um quantum but not far; 5: 0.006 um). In closed loop 1, 2
+/// and 5 gave the same figures to the digits reported (200 runs of the paper scenario, the
+/// engine at 1500 rpm seeds 1-2, the robustness grid), and an LQ tick takes half the time
+/// it took with 5 (BENCHMARKS.md).
+pub const OBSERVER_SUBSTEPS: u32 = 2;
+
 /// The observer: the model's state, advanced each sample and corrected.
 #[derive(Debug, Clone)]
 pub struct Observer {
@@ -166,7 +176,7 @@ impl Observer {
             y: [0.0; 4],
             disturbance: 0.0,
             state: ObservedState::default(),
-            substeps: 5,
+            substeps: OBSERVER_SUBSTEPS,
             per_sample: (0.0, 0.0, [0.0; 3]),
         };
         o.reset(seat, 0.0, 0.0);
