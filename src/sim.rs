@@ -14,11 +14,10 @@ use anyhow::Context;
 use camless_engine::{Crank, SpeedProfile, SpeedRange, ValveKind};
 use camless_engine::{Degrade, EngineConfig, Infeasible, ValveTiming, DEFAULT_I4_TOML};
 use camless_enginesim::{
-    simulate_speed, simulate_with_progress, EventRecord, Figures, LiftTrace, SimOptions, SimReport,
-    TraceOptions,
+    simulate_speed, EventRecord, Figures, LiftTrace, SimOptions, SimReport, TraceOptions,
 };
 use camless_plot::{palette, Panel, Rgb, Series, TimeTraces, XyFigure};
-use camless_testbench::{ControllerChoice, OpenLoopCatch, Scenario};
+use camless_testbench::{ControllerChoice, DesignCache, OpenLoopCatch, Scenario};
 use clap::{ArgGroup, Args};
 use serde::Serialize;
 use std::io::{IsTerminal, Write};
@@ -379,8 +378,18 @@ fn run_one(
         last_cycle_lift: args.plot.is_some(),
         ..TraceOptions::default()
     };
-    let report = simulate_speed(config, scenario, *controller, op, speed, trace, &progress)
-        .context("engine simulation")?;
+    let designs = DesignCache::new();
+    let report = simulate_speed(
+        config,
+        scenario,
+        *controller,
+        op,
+        speed,
+        trace,
+        &progress,
+        &designs,
+    )
+    .context("engine simulation")?;
     if terminal {
         eprint!("\r\x1b[K");
     }
@@ -787,6 +796,8 @@ fn run_sweep(
     let terminal = std::io::stderr().is_terminal();
     let n = sweep.points.len();
     let mut reports = Vec::with_capacity(n);
+    // One load, one blowdown: the valves' designs are the same at every speed.
+    let designs = DesignCache::new();
     for (i, &rpm) in sweep.points.iter().enumerate() {
         let op = SimOptions {
             rpm,
@@ -807,8 +818,19 @@ fn run_sweep(
                 );
             }
         };
-        let report = simulate_with_progress(config, scenario, *controller, op, &progress)
-            .with_context(|| format!("engine simulation at {rpm} rpm"))?;
+        let speed = SpeedProfile::Constant { rpm };
+        let trace = TraceOptions::default();
+        let report = simulate_speed(
+            config,
+            scenario,
+            *controller,
+            op,
+            &speed,
+            trace,
+            &progress,
+            &designs,
+        )
+        .with_context(|| format!("engine simulation at {rpm} rpm"))?;
         reports.push(report);
     }
     if terminal {

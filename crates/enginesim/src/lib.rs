@@ -24,7 +24,9 @@ use camless_engine::{
     CYCLE_DEG,
 };
 use camless_physics::Seat;
-use camless_testbench::{ControllerChoice, Failures, RunError, Scenario, Session, Stat, Testbench};
+use camless_testbench::{
+    ControllerChoice, DesignCache, Failures, RunError, Scenario, Session, Stat, Testbench,
+};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -380,12 +382,18 @@ pub fn simulate_traced(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<SimReport, SimError> {
     let speed = SpeedProfile::Constant { rpm: op.rpm };
-    simulate_speed(config, scenario, controller, op, &speed, trace, progress)
+    let cache = DesignCache::new();
+    simulate_speed(
+        config, scenario, controller, op, &speed, trace, progress, &cache,
+    )
 }
 
 /// [`simulate_traced`] with the crank following `speed` (`op.rpm` is not used): the scheduler
 /// plans each cycle at the speed the crank has when the cycle starts, and every valve turns its
 /// targets into instants on that crank. The report's `rpm` is the mean speed over the run.
+/// The controller designs come from `cache` where they were made before (an rpm sweep at one
+/// load designs its valves once; the report is the same as with fresh designs).
+#[allow(clippy::too_many_arguments)]
 pub fn simulate_speed(
     config: &EngineConfig,
     scenario: &Scenario,
@@ -394,6 +402,7 @@ pub fn simulate_speed(
     speed: &SpeedProfile,
     trace: TraceOptions,
     progress: &(dyn Fn(u64, u64) + Sync),
+    cache: &DesignCache,
 ) -> Result<SimReport, SimError> {
     if !(1..=MAX_CYCLES).contains(&op.cycles) {
         return Err(SimError::OutOfRange {
@@ -458,7 +467,7 @@ pub fn simulate_speed(
         design_of[k] = match found {
             Some(d) => d,
             None => {
-                let (bench, planned) = valve_bench(&worlds[k], &base, controller)?;
+                let (bench, planned) = valve_bench(&worlds[k], &base, controller, cache)?;
                 designs.push((k, bench, planned));
                 designs.len() - 1
             }

@@ -14,7 +14,7 @@ use camless_engine::{
 };
 use camless_physics::{Contact, Seat};
 use camless_testbench::{
-    BlowdownGas, ControllerChoice, GasForce, RunError, Scenario, Session, Testbench,
+    BlowdownGas, ControllerChoice, DesignCache, GasForce, RunError, Scenario, Session, Testbench,
     TransitionOutcome, TransitionTrace, DEFAULT_METHOD,
 };
 
@@ -176,17 +176,19 @@ pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfi
 /// The controller design of a valve in `world`, and whether it is planned for the world's gas
 /// force. Where no catching plan exists for that force (the magnet cannot make up its work),
 /// the controller is designed for `plain` (told nothing) and flies in `world` all the same.
+/// Designs come from `designs` where they were made before.
 pub fn valve_bench<'a>(
     world: &'a Scenario,
     plain: &'a Scenario,
     controller: ControllerChoice,
+    designs: &DesignCache,
 ) -> Result<(Testbench<'a>, bool), RunError> {
     let told = world.model_gas != GasForce::none();
     let config = engine_controller_config(controller);
-    match Testbench::with_config(world, controller, config) {
+    match Testbench::with_config_in(world, controller, config, designs) {
         Ok(bench) => Ok((bench, told)),
         Err(RunError::Design(_)) if told => {
-            let mut bench = Testbench::with_config(plain, controller, config)?;
+            let mut bench = Testbench::with_config_in(plain, controller, config, designs)?;
             bench.scenario = world;
             Ok((bench, false))
         }

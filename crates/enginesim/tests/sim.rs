@@ -2,8 +2,9 @@
 //! infeasible events at high speed are reported.
 
 use camless_engine::EngineConfig;
-use camless_enginesim::{simulate, EventKind, SimOptions, SimReport};
-use camless_testbench::{ControllerChoice, Scenario};
+use camless_engine::SpeedProfile;
+use camless_enginesim::{simulate, simulate_speed, EventKind, SimOptions, SimReport, TraceOptions};
+use camless_testbench::{ControllerChoice, DesignCache, Scenario};
 
 fn run(rpm: f64, load: f64, cycles: u64) -> SimReport {
     let config = EngineConfig::default();
@@ -241,4 +242,41 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
         openings_that_touch(camless_control::LqSettings::default().capture_gap_m),
         10
     );
+}
+
+/// An rpm sweep designs its valves once: speeds run with one design cache give the reports of
+/// speeds run each with fresh designs, byte for byte, and the cache holds one design per
+/// distinct valve world (the intake valves' and the exhaust valves' for the load's blowdown).
+#[test]
+fn a_design_cache_shared_across_speeds_changes_no_result() {
+    let config = EngineConfig::default();
+    let scenario = Scenario::paper();
+    let cache = DesignCache::new();
+    for rpm in [1500.0, 3000.0] {
+        let op = SimOptions {
+            rpm,
+            load: 0.6,
+            cycles: 2,
+            seed: 7,
+        };
+        let speed = SpeedProfile::Constant { rpm };
+        let shared = simulate_speed(
+            &config,
+            &scenario,
+            ControllerChoice::Lq,
+            op,
+            &speed,
+            TraceOptions::default(),
+            &|_, _| {},
+            &cache,
+        )
+        .expect("simulation");
+        let fresh = simulate(&config, &scenario, ControllerChoice::Lq, op).expect("simulation");
+        assert_eq!(
+            serde_json::to_string(&shared).expect("json"),
+            serde_json::to_string(&fresh).expect("json"),
+            "at {rpm} rpm"
+        );
+        assert_eq!(cache.len(), 2, "designs after {rpm} rpm");
+    }
 }

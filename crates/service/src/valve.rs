@@ -18,7 +18,7 @@ use camless_enginesim::{
     first_planned_gas, plain_world, valve_bench, valve_world, EventRecord, EventTargets,
     ValveRunner,
 };
-use camless_testbench::TransitionTrace;
+use camless_testbench::{DesignCache, TransitionTrace};
 
 use crate::convert::{event_message, targets_of};
 use crate::spec::{Clock, RunSpec};
@@ -187,7 +187,8 @@ pub fn run_valve<T: Transport>(
     // world either way, so the transitions do not depend on the guess).
     let plain = plain_world(&spec.scenario, spec.op.seed);
     let expected_world = valve_world(&plain, engine_vid.kind, expected_gas(spec, index)?.as_ref());
-    let (expected_bench, _) = valve_bench(&expected_world, &plain, spec.controller)?;
+    let designs = DesignCache::new();
+    let (expected_bench, _) = valve_bench(&expected_world, &plain, spec.controller, &designs)?;
     st.heartbeat(&mut ports, options, true);
 
     // Until the first command (or the stop) the valve only holds: its world depends on the
@@ -208,7 +209,7 @@ pub fn run_valve<T: Transport>(
     let bench = if world == expected_world {
         &expected_bench
     } else {
-        redesigned = valve_bench(&world, &plain, spec.controller)?.0;
+        redesigned = valve_bench(&world, &plain, spec.controller, &designs)?.0;
         &redesigned
     };
     let gas_at_open_n = st.gas.map_or(0.0, |g| g.force_at_evo_n());

@@ -25,9 +25,9 @@ pub mod stats;
 pub use camless_control::{LearnedTable, OpenLoopCatch, StateEstimate};
 pub use robustness::{departures, grid, run_grid, Departure, GridOutcome, GridPoint, PlantParam};
 pub use runner::{
-    run, run_many, run_traced, warmup_cycles, ControllerChoice, Direction, Failures, RunError,
-    RunOptions, RunResult, Session, Testbench, TraceSample, TransitionOutcome, TransitionTrace,
-    DEFAULT_METHOD, GAS_PROFILE_STEP_S,
+    run, run_many, run_traced, warmup_cycles, ControllerChoice, DesignCache, Direction, Failures,
+    RunError, RunOptions, RunResult, Session, Testbench, TraceSample, TransitionOutcome,
+    TransitionTrace, DEFAULT_METHOD, GAS_PROFILE_STEP_S,
 };
 pub use scenario::{
     BlowdownGas, GasForce, Scenario, ScenarioError, Sensors, Spread, SpreadDistribution,

@@ -18,7 +18,7 @@
 //! Pure computation: the runs are [`run_many`]'s (rayon, results in run order), so a grid gives
 //! the same figures for any number of threads.
 
-use crate::runner::{run_many, ControllerChoice, Direction, RunOptions};
+use crate::runner::{ControllerChoice, DesignCache, Direction, RunOptions, Testbench};
 use crate::scenario::{GasForce, Scenario, ScenarioError, Spread};
 use crate::stats::Summary;
 use serde::Serialize;
@@ -268,12 +268,16 @@ pub fn run_grid(
     runs: Range<u64>,
     options: &RunOptions,
 ) -> Vec<GridOutcome> {
+    // The points differ in the plant, not in the controller's model: one design serves all
+    // (except where a point's scenario changes what the controller is told).
+    let designs = DesignCache::new();
     points
         .iter()
         .map(|p| {
             let result = match &p.scenario {
                 Err(e) => Err(error_text(e)),
-                Ok(s) => run_many(s, &controller, runs.clone(), options)
+                Ok(s) => Testbench::with_config_in(s, controller, controller.config(), &designs)
+                    .and_then(|bench| bench.run_many(runs.clone(), options))
                     .map(|results| Summary::of(&results))
                     .map_err(|e| error_text(&e)),
             };

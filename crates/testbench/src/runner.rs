@@ -6,7 +6,7 @@ use crate::scenario::{Scenario, ScenarioError};
 use crate::seeds::{self, Stream};
 use camless_control::valve::{DesignError, LqDesign};
 use camless_control::{
-    CoilCommand, ControllerConfig, ControllerKind, Measurement, OpenLoopCatch, Phase,
+    CoilCommand, ControllerConfig, ControllerKind, LqSettings, Measurement, OpenLoopCatch, Phase,
     StateEstimate, ValveController,
 };
 use camless_physics::{
@@ -76,6 +76,54 @@ impl ControllerChoice {
     }
 }
 
+/// LQ designs already made, by everything a design is made from (the controller's model, its
+/// settings, sample rate and computation delay: [`LqDesign::new`] is a pure function of them).
+/// A design takes a tenth of a second or more (an exhaust valve's plan for its blowdown is found
+/// by bisection), and a robustness grid (one model for all its plants) or an rpm sweep (one
+/// blowdown for all its speeds) asks for the same ones again and again. The key is the inputs'
+/// `Debug` text, which writes every f64 exactly (it tells -0 from +0), so a design is reused only
+/// for inputs equal bit for bit and the results are those of designing afresh. Failed designs
+/// are not kept.
+#[derive(Debug, Default)]
+pub struct DesignCache {
+    designs: std::sync::Mutex<Vec<(String, Arc<LqDesign>)>>,
+}
+
+impl DesignCache {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The design for these inputs: the one made before, or a new one (kept).
+    pub fn design(
+        &self,
+        model: &camless_physics::ActuatorParams,
+        settings: LqSettings,
+        sample_hz: f64,
+        command_delay_s: f64,
+    ) -> Result<Arc<LqDesign>, DesignError> {
+        let key = format!("{model:?}|{settings:?}|{sample_hz:?}|{command_delay_s:?}");
+        let lock = || self.designs.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, d)) = lock().iter().find(|(k, _)| *k == key) {
+            return Ok(d.clone());
+        }
+        // Designed outside the lock: threads designing other worlds do not wait for this one.
+        let design = Arc::new(LqDesign::new(model, settings, sample_hz, command_delay_s)?);
+        lock().push((key, design.clone()));
+        Ok(design)
+    }
+
+    /// How many designs it holds.
+    pub fn len(&self) -> usize {
+        self.designs.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    /// Whether it holds none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 /// A controller prepared for a scenario: its configuration and, for LQ, the design (references
 /// and gains) for the scenario's model, made once and shared by every run, since the
 /// controller's belief does not change from run to run.
@@ -97,7 +145,17 @@ impl<'a> Testbench<'a> {
     pub fn with_config(
         scenario: &'a Scenario,
         controller: ControllerChoice,
+        config: ControllerConfig,
+    ) -> Result<Self, RunError> {
+        Self::with_config_in(scenario, controller, config, &DesignCache::new())
+    }
+
+    /// [`Testbench::with_config`], taking the design from `cache` where it was made before.
+    pub fn with_config_in(
+        scenario: &'a Scenario,
+        controller: ControllerChoice,
         mut config: ControllerConfig,
+        cache: &DesignCache,
     ) -> Result<Self, RunError> {
         // The controller knows its own computation delay (its hardware), not the plant.
         config.command_delay_s = scenario.control_delay_us * 1e-6;
@@ -106,12 +164,12 @@ impl<'a> Testbench<'a> {
             settings.plan.opening_gas = scenario.model_gas.belief();
         }
         let design = match config.kind {
-            ControllerKind::Lq(settings) => Some(Arc::new(LqDesign::new(
+            ControllerKind::Lq(settings) => Some(cache.design(
                 &scenario.model,
                 settings,
                 config.sample_hz,
                 config.command_delay_s,
-            )?)),
+            )?),
             _ => None,
         };
         Ok(Self {

@@ -202,3 +202,27 @@ fn run_grid_is_deterministic() {
         }
     ));
 }
+
+/// The grid's plants differ, the controller's model does not: with one design cache the LQ
+/// design is made once for all of them, and a run on a cached design is the run on a fresh one.
+#[test]
+fn one_design_serves_plants_that_differ_only_in_the_plant() {
+    use camless_testbench::{DesignCache, Testbench};
+    let points = grid(&Scenario::paper());
+    let cache = DesignCache::new();
+    let options = RunOptions::default();
+    for name in ["nominal", "mass +15%", "position noise 10 um"] {
+        let s = point(&points, name).scenario.as_ref().unwrap();
+        let controller = ControllerChoice::Lq;
+        let cached = Testbench::with_config_in(s, controller, controller.config(), &cache)
+            .unwrap()
+            .run(3, &options)
+            .unwrap();
+        let fresh = Testbench::new(s, controller)
+            .unwrap()
+            .run(3, &options)
+            .unwrap();
+        assert_eq!(format!("{cached:?}"), format!("{fresh:?}"), "{name}");
+    }
+    assert_eq!(cache.len(), 1);
+}
