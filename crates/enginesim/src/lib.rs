@@ -460,19 +460,23 @@ pub fn simulate_speed(
     // One controller design per distinct world (intake valves share the scenario's; exhaust
     // valves share the blowdown's); each valve process of the multi-process service makes the
     // same design from the same inputs.
-    let mut designs: Vec<(usize, Testbench, bool)> = Vec::new();
+    // The distinct worlds are designed in parallel (the exhaust valves' plan for the blowdown
+    // takes longest), in the order of their first valve.
+    let mut distinct: Vec<usize> = Vec::new();
     let mut design_of = vec![0; n];
     for k in 0..n {
-        let found = designs.iter().position(|(w, _, _)| worlds[*w] == worlds[k]);
-        design_of[k] = match found {
-            Some(d) => d,
-            None => {
-                let (bench, planned) = valve_bench(&worlds[k], &base, controller, cache)?;
-                designs.push((k, bench, planned));
-                designs.len() - 1
-            }
-        };
+        let found = distinct.iter().position(|&w| worlds[w] == worlds[k]);
+        design_of[k] = found.unwrap_or_else(|| {
+            distinct.push(k);
+            distinct.len() - 1
+        });
     }
+    let designed: Vec<_> = distinct
+        .par_iter()
+        .map(|&k| valve_bench(&worlds[k], &base, controller, cache).map(|(b, p)| (k, b, p)))
+        .collect();
+    // The first failure in valve order, whichever thread met it first.
+    let designs: Vec<(usize, Testbench, bool)> = designed.into_iter().collect::<Result<_, _>>()?;
     let gas_planned: Vec<bool> = (0..n).map(|k| designs[design_of[k]].2).collect();
 
     let window_s = scenario.transition.window_ms * 1e-3;
