@@ -95,7 +95,7 @@ pub struct RunArgs {
     /// Real time: a valve computes a transition (one batch over its window) once the wall clock
     /// is this close to its command instant [ms]; it misses its deadline if the batch begins
     /// more than 1 ms after the instant.
-    #[arg(long, value_name = "MS", default_value_t = 15.0)]
+    #[arg(long, value_name = "MS", default_value_t = 60.0)]
     lead_ms: f64,
     /// Every valve publishes each transition's loop (measured position, estimated velocity,
     /// driven coil's current and voltage) as trace batches on camless/<ID>/valve/<valve>/trace.

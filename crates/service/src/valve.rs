@@ -35,7 +35,10 @@ pub struct ValveOptions {
     pub heartbeat: Duration,
     /// Real time: a transition is computed (as one batch: the simulated plant and the
     /// controller over its whole window) once the wall clock is this close to its command
-    /// instant, so waking up a little late costs nothing.
+    /// instant, so waking up a little late costs nothing and a stall of the machine shorter
+    /// than this costs no deadline (60 ms by default: at 15 ms, stalls of 24-42 ms missed
+    /// deadlines in 3 of 5 runs at 6000 rpm; at 60 ms a 46.6 ms stall missed none,
+    /// docs/service.md). Commands arrive at least 150 ms ahead, so the next event is known.
     pub lead: Duration,
     /// Real time: a transition whose batch begins later than this after its command instant
     /// counts as a missed deadline (the valve has fallen behind the engine).
@@ -57,7 +60,7 @@ impl Default for ValveOptions {
         Self {
             restarted: false,
             heartbeat: Duration::from_millis(250),
-            lead: Duration::from_millis(15),
+            lead: Duration::from_millis(60),
             deadline: Duration::from_millis(1),
             orphan_timeout: Duration::from_secs(30),
             trace: false,
