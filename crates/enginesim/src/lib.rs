@@ -458,10 +458,9 @@ pub fn simulate_speed(
     }
 
     // One controller design per distinct world (intake valves share the scenario's; exhaust
-    // valves share the blowdown's); each valve process of the multi-process service makes the
-    // same design from the same inputs.
-    // The distinct worlds are designed in parallel (the exhaust valves' plan for the blowdown
-    // takes longest), in the order of their first valve.
+    // valves share the blowdown's), the distinct worlds designed in parallel (the exhaust
+    // valves' plan for the blowdown takes longest); each valve process of the multi-process
+    // service makes the same design from the same inputs.
     let mut distinct: Vec<usize> = Vec::new();
     let mut design_of = vec![0; n];
     for k in 0..n {

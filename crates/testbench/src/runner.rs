@@ -97,7 +97,7 @@ impl DesignCache {
     /// The design for these inputs: the one made before, or a new one (kept).
     pub fn design(
         &self,
-        model: &camless_physics::ActuatorParams,
+        model: &ActuatorParams,
         settings: LqSettings,
         sample_hz: f64,
         command_delay_s: f64,
@@ -108,8 +108,13 @@ impl DesignCache {
             return Ok(d.clone());
         }
         // Designed outside the lock: threads designing other worlds do not wait for this one.
+        // Two threads that made the same design keep the first (the same bits either way).
         let design = Arc::new(LqDesign::new(model, settings, sample_hz, command_delay_s)?);
-        lock().push((key, design.clone()));
+        let mut designs = lock();
+        if let Some((_, d)) = designs.iter().find(|(k, _)| *k == key) {
+            return Ok(d.clone());
+        }
+        designs.push((key, design.clone()));
         Ok(design)
     }
 
