@@ -454,6 +454,9 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("the camless executable")?;
     let common = args.run.to_args();
     let started = Instant::now();
+    // `cargo run` replaces itself with this process, so the children it reaped (the compiler)
+    // are counted already: the run's CPU is what the count grows by from here.
+    let cpu_before = children_cpu_s();
 
     let mut sched_cmd = Command::new(&exe);
     sched_cmd.arg("scheduler").args(&common);
@@ -581,7 +584,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     }
     let wall = started.elapsed().as_secs_f64();
     let (stalls, steal) = machine.finish();
-    let cpu = children_cpu_s();
+    let cpu = children_cpu_s() - cpu_before;
     let restarts: u32 = valves.iter().map(|v| v.restarts).sum::<u32>() + scheduler_restarts;
     let removed = remove_domain(&bus.prefix).context("removing the run's bus resources")?;
     let left = leftover_files(&bus.prefix);
@@ -684,7 +687,8 @@ fn supervise(
     Ok(())
 }
 
-/// CPU time of the launcher's reaped children (user + system) [s].
+/// CPU time of this process's reaped children (user + system) [s], including any reaped before
+/// an exec into this process.
 fn children_cpu_s() -> f64 {
     use nix::sys::resource::{getrusage, UsageWho};
     getrusage(UsageWho::RUSAGE_CHILDREN).map_or(0.0, |u| {

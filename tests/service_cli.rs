@@ -457,3 +457,54 @@ fn a_killed_scheduler_is_replaced_in_real_time_on_the_valves_clock() {
     assert!(resumed + not_commanded < planned, "{report}");
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
 }
+
+/// `cargo run` replaces itself with the launcher, so the compiler it ran and reaped is already
+/// among the process's reaped children when the run starts: the CPU the launcher reports must
+/// be the run's alone. A shell burns CPU in a child, reaps it, prints its `times`, and execs
+/// into `camless up` (open loop, virtual time: a run of well under a second of CPU).
+#[test]
+fn the_reported_cpu_is_the_run_s_not_what_the_process_reaped_before() {
+    let p = prefix("cpu");
+    let script = format!(
+        "sh -c 'i=0; while [ $i -lt 3000000 ]; do i=$((i+1)); done'; times; \
+         exec \"$0\" up --clock virtual --cycles 2 --controller open-loop --prefix {p}"
+    );
+    let out = Command::new("sh")
+        .args(["-c", &script, env!("CARGO_BIN_EXE_camless")])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    // `times`: the shell's user and system time, then its children's: "0m2.910000s 0m0.000000s".
+    let seconds = |field: &str| -> f64 {
+        let (m, s) = field.trim_end_matches('s').split_once('m').unwrap();
+        m.parse::<f64>().unwrap() * 60.0 + s.parse::<f64>().unwrap()
+    };
+    let children = stdout
+        .lines()
+        .nth(1)
+        .unwrap_or_else(|| panic!("no `times` line in {stdout}"));
+    let burnt: f64 = children.split_whitespace().map(seconds).sum();
+    assert!(
+        burnt > 1.0,
+        "the burner took only {burnt} s of CPU: too little to tell"
+    );
+    let line = stderr
+        .lines()
+        .find(|l| l.contains(" processes, "))
+        .unwrap_or_else(|| panic!("no summary line in {stderr}"));
+    let cpu: f64 = line
+        .split("CPU ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no CPU figure in {line}"));
+    assert!(
+        cpu < burnt,
+        "reported {cpu} s of CPU for the run, the burner before it took {burnt} s: {line}"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
