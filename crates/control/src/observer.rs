@@ -144,8 +144,9 @@ fn flux_derivatives_at(
 /// RK4 substeps per controller sample of the observer's model: 25 us at 20 kHz. In flux
 /// coordinates the model is slow (the springs' 1080 rad/s, the coil's R / chi2 at most
 /// 100 1/s), so its own integration error stays far below what the sensor resolves: over a
-/// release and 4 ms of flight without corrections, 0.06 um and 0.1 mm/s against 50 substeps
-/// (1 substep: 0.7 um, under the 1 um quantum but not far; 5: 0.006 um). In closed loop 1, 2
+/// release and 4.2 ms of flight without corrections, 0.06 um and 0.1 mm/s against 50 substeps
+/// (1 substep: 0.7 um, under the 1 um quantum but not far; the unit test
+/// `the_observer_s_substeps_integrate_its_model_far_below_the_sensor_s_quantum`). In closed loop 1, 2
 /// and 5 gave the same figures to the digits reported (200 runs of the paper scenario, the
 /// engine at 1500 rpm seeds 1-2, the robustness grid), and an LQ tick takes half the time
 /// it took with 5 (BENCHMARKS.md).
@@ -332,8 +333,62 @@ fn add(y: &[f64; 4], k: &[f64; 4], h: f64) -> [f64; 4] {
 
 #[cfg(test)]
 mod tests {
-    use super::ObserverGains;
+    use super::{Observer, ObserverGains, OBSERVER_SUBSTEPS};
+    use camless_physics::{ActuatorParams, Seat};
     use nalgebra::{Matrix3, RowVector3, Vector3};
+
+    /// The model integrated without corrections (bandwidth and current pull 0) over a release
+    /// and a catching voltage, 84 samples at 20 kHz: the largest position and velocity
+    /// differences from 50 substeps per sample.
+    fn uncorrected_error(substeps: u32) -> (f64, f64) {
+        let gains = ObserverGains {
+            bandwidth_rad_s: 1e-9,
+            current_correction_per_s: 0.0,
+        };
+        let flight = |n: u32| {
+            let mut o = Observer::new(ActuatorParams::default(), gains, Seat::Upper);
+            o.reset(Seat::Upper, 0.4, 0.0);
+            o.substeps = n;
+            let dt = 50e-6;
+            (0..84)
+                .map(|k| {
+                    let t = k as f64 * dt;
+                    let upper = if t < 0.3e-3 { -180.0 } else { 0.0 };
+                    let lower = if t > 1.2e-3 {
+                        180.0 * (1.0 - t / 12e-3)
+                    } else {
+                        0.0
+                    };
+                    let at = o.state().position_m;
+                    o.update(upper, lower, at, None, dt);
+                    (o.state().position_m, o.state().velocity_mps)
+                })
+                .collect::<Vec<_>>()
+        };
+        let (fine, coarse) = (flight(50), flight(substeps));
+        coarse
+            .iter()
+            .zip(&fine)
+            .fold((0.0, 0.0), |(dz, dv), (a, b)| {
+                (
+                    f64::max(dz, (a.0 - b.0).abs()),
+                    f64::max(dv, (a.1 - b.1).abs()),
+                )
+            })
+    }
+
+    /// [`OBSERVER_SUBSTEPS`]' figures: 2 substeps keep the model's own error far below the
+    /// 1 um quantum of the position sensor (0.06 um, 0.1 mm/s); 1 comes close to it (0.7 um).
+    #[test]
+    fn the_observer_s_substeps_integrate_its_model_far_below_the_sensor_s_quantum() {
+        let (dz, dv) = uncorrected_error(OBSERVER_SUBSTEPS);
+        assert!(
+            dz < 0.1e-6 && dv < 0.2e-3,
+            "{OBSERVER_SUBSTEPS} substeps: {dz} m, {dv} m/s"
+        );
+        let (dz1, _) = uncorrected_error(1);
+        assert!(dz1 > 0.5e-6, "1 substep: {dz1} m");
+    }
 
     /// The sampled error dynamics (I - L C) A of position, velocity and disturbance have their
     /// three poles at exp(-w dt): trace, sum of principal 2x2 minors and determinant are those
