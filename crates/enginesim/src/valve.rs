@@ -26,9 +26,10 @@ const BELIEF_PROFILE_POINTS: usize = 8;
 /// little, and a flight short of energy stalls off the seat; too much, and it arrives too fast
 /// and bounces. Chosen on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`, the plant
 /// blowing down along its actual lift), failed transitions of 6400, seed 1 / seed 2, with this
-/// constant changed (at 9f4b3d9, the openings still planned like the closings): 0.95: 159 / 0, 1.0: 0 / 0, 1.05: 83 / 80, 1.1: 700 / 862 (bounces). With
-/// the observer of commit c3c8198: 282 / 2, 0 / 0, 168 / 61 and 1295 / 1488; 0.95 gave 609 / 2
-/// before the capture reached 1 mm off the seat. The law flies its plan closely
+/// constant changed (at 9f4b3d9, the openings still planned like the closings): 0.95: 159 / 0,
+/// 1.0: 0 / 0, 1.05: 83 / 80, 1.1: 700 / 862 (bounces). With the observer of commit c3c8198:
+/// 282 / 2, 0 / 0, 168 / 61 and 1295 / 1488; 0.95 gave 609 / 2 before the capture reached
+/// 1 mm off the seat. The law flies its plan closely
 /// (docs/control.md): it needs no more than the profile. The law of commit 9d8eb18, which
 /// built the catching flux 0.25 ms late, needed 1.1.
 pub const BLOWDOWN_PLAN_MARGIN: f64 = 1.0;
@@ -144,8 +145,8 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
 /// micrometres vary from one flight to the next, and the touch is what times a closing. On
 /// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, with this
-/// constant changed (at 9f4b3d9, when it set the openings' plan too): plans of 0.2 m/s gave a timing error p99 of 1.32 / 1.63 deg (contact
-/// 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg
+/// constant changed (at 9f4b3d9, when it set the openings' plan too): plans of 0.2 m/s gave a
+/// timing error p99 of 1.32 / 1.63 deg (contact 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg
 /// (0.361 / 0.339 m/s); 0.25 also failed none of seeds 3-5 (p99 0.78, 0.77, 0.86 deg) but
 /// leaves little of the 1 degree. Before the observer's poles were placed in sampled time
 /// (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and 0.80 / 0.69 deg.

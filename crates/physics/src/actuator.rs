@@ -543,11 +543,9 @@ impl Actuator {
     /// crosses or nears the onset (a release pulse, a current rising to hold): the adaptive
     /// step takes those. Most of an engine valve's life is held on a seat; one exact step per
     /// sample costs two exponentials instead of a Dormand-Prince step's six evaluations of
-    /// both coils' inductances.
+    /// both coils' inductances. Only for a seated plant (both callers match on the contact).
     fn seated_exact(&self, h: f64, u: &PlantInput) -> Option<Vector> {
-        let Contact::Seated(_) = self.state.contact else {
-            return None;
-        };
+        debug_assert!(matches!(self.state.contact, Contact::Seated(_)));
         let p = &self.params;
         let mag = &p.magnet;
         let z0 = p.mechanical.half_travel_m;

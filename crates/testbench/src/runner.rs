@@ -104,15 +104,21 @@ impl DesignCache {
     ) -> Result<Arc<LqDesign>, DesignError> {
         let key = format!("{model:?}|{settings:?}|{sample_hz:?}|{command_delay_s:?}");
         let lock = || self.designs.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, d)) = lock().iter().find(|(k, _)| *k == key) {
-            return Ok(d.clone());
+        let kept = |designs: &[(String, Arc<LqDesign>)]| {
+            designs
+                .iter()
+                .find(|(k, _)| *k == key)
+                .map(|(_, d)| d.clone())
+        };
+        if let Some(d) = kept(&lock()) {
+            return Ok(d);
         }
         // Designed outside the lock: threads designing other worlds do not wait for this one.
         // Two threads that made the same design keep the first (the same bits either way).
         let design = Arc::new(LqDesign::new(model, settings, sample_hz, command_delay_s)?);
         let mut designs = lock();
-        if let Some((_, d)) = designs.iter().find(|(k, _)| *k == key) {
-            return Ok(d.clone());
+        if let Some(d) = kept(&designs) {
+            return Ok(d);
         }
         designs.push((key, design.clone()));
         Ok(design)
