@@ -1,0 +1,327 @@
+//! How soft and how fast can this model land at all? The fastest flights found on the model's
+//! own plant, open loop and noise free, for a limit on the contact velocity, against what the
+//! LQ controller achieves with its plan (docs/control.md, "What the model allows").
+//!
+//! The catching coil's voltage is bang-bang with two free levels: +supply until t1, v2 until t2,
+//! +supply until t3, v4 until t4, +supply until the touch, then the landing current of 1 A. The
+//! releasing coil gets the controller's release: the reverse pulse until its current is zero,
+//! then a current loop at zero. Nelder-Mead from four starts minimises the flight (departure to
+//! first touch) with penalties for a touch faster than the limit, a bounce or no hold on the
+//! seat at the end of the 8 ms window. It is a search, not a proof: a richer voltage law may
+//! find a little more, none found here beats the flight time the table shows.
+//!
+//! `cargo run --release -p camless-testbench --example catch_frontier -- [--runs N]
+//! [--plot FILE.svg] [--sensitivity]` (N: runs of the paper scenario per plan, default 50;
+//! `--sensitivity` flies the law found for 0.1 m/s, unchanged, on plants one parameter off).
+
+use camless_control::ControllerKind;
+use camless_physics::actuator::{Actuator, ActuatorState, Contact, PlantInput, Seat, SeatEvent};
+use camless_physics::params::ActuatorParams;
+use camless_plot::{Series, XyFigure};
+use camless_testbench::runner::DEFAULT_METHOD;
+use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
+
+/// The voltage is held over this interval [s].
+const INPUT_STEP_S: f64 = 10e-6;
+/// Observation window from the release command [s] (the testbench's).
+const WINDOW_S: f64 = 8e-3;
+/// After the touch the catching coil's current loop holds this [A] (the controller's landing).
+const LANDING_CURRENT_A: f64 = 1.0;
+/// Proportional gain of the simple current loops [V/A].
+const CURRENT_GAIN_V_PER_A: f64 = 2000.0;
+/// A touch more than this off the seat afterwards is a bounce [m].
+const BOUNCE_M: f64 = 0.1e-3;
+
+/// The catching voltage law: switching times [ms from the command] and the two free levels [V].
+#[derive(Debug, Clone, Copy)]
+struct CatchLaw([f64; 6]);
+
+impl CatchLaw {
+    fn voltage(&self, t_ms: f64, supply: f64) -> f64 {
+        let [t1, t2, t3, t4, v2, v4] = self.0;
+        if t_ms < t1 || (t_ms >= t2 && t_ms < t3) || t_ms >= t4 {
+            supply
+        } else if t_ms < t2 {
+            v2.clamp(-supply, supply)
+        } else {
+            v4.clamp(-supply, supply)
+        }
+    }
+}
+
+/// What one flight did.
+#[derive(Debug, Clone, Copy)]
+struct Flight {
+    flight_ms: Option<f64>,
+    contact_mps: f64,
+    held: bool,
+    bounced: bool,
+}
+
+fn fly(p: &ActuatorParams, law: &CatchLaw) -> Flight {
+    let supply = p.driver.supply_v;
+    let r = p.magnet.resistance_ohm;
+    let mut a = Actuator::new(*p, ActuatorState::held(p, Seat::Upper, 0.4), DEFAULT_METHOD);
+    let (mut pulse, mut depart, mut touch, mut bounced) = (true, None, None, false);
+    let steps = (WINDOW_S / INPUT_STEP_S).round() as usize;
+    for k in 0..steps {
+        let t_ms = k as f64 * INPUT_STEP_S * 1e3;
+        let (iu, il) = (a.state.current_upper_a, a.state.current_lower_a);
+        pulse &= iu > 0.0;
+        let loop_to = |target: f64, i: f64| {
+            (r * target + CURRENT_GAIN_V_PER_A * (target - i)).clamp(-supply, supply)
+        };
+        let u = PlantInput {
+            voltage_upper_v: if pulse { -supply } else { loop_to(0.0, iu) },
+            voltage_lower_v: match touch {
+                Some(_) => loop_to(LANDING_CURRENT_A, il),
+                None => law.voltage(t_ms, supply),
+            },
+            gas_force_n: 0.0,
+            blowdown_tau_s: 0.0,
+        };
+        for e in a.advance(INPUT_STEP_S, &u).iter() {
+            match *e {
+                SeatEvent::Depart {
+                    time_s,
+                    seat: Seat::Upper,
+                    ..
+                } if depart.is_none() => depart = Some(time_s),
+                SeatEvent::Touch {
+                    time_s,
+                    seat: Seat::Lower,
+                    impact_velocity_mps,
+                    ..
+                } if touch.is_none() => touch = Some((time_s, impact_velocity_mps)),
+                _ => {}
+            }
+        }
+        bounced |= touch.is_some() && a.state.position_m > -p.mechanical.half_travel_m + BOUNCE_M;
+    }
+    let held = a.state.contact == Contact::Seated(Seat::Lower);
+    match (depart, touch) {
+        (Some(d), Some((t, v))) => Flight {
+            flight_ms: Some((t - d) * 1e3),
+            contact_mps: v,
+            held,
+            bounced,
+        },
+        _ => Flight {
+            flight_ms: None,
+            contact_mps: f64::NAN,
+            held,
+            bounced,
+        },
+    }
+}
+
+/// The law flown unchanged on plants one parameter off the model: what open loop would meet.
+fn open_loop_sensitivity(base: &ActuatorParams, law: &CatchLaw) {
+    println!("the law found for 0.1 m/s, unchanged, on plants one parameter off the model");
+    println!("   parameter  change  flight [ms]  contact [m/s]  held  bounced");
+    type Edit = fn(&mut ActuatorParams, f64);
+    let edits: [(&str, Edit); 4] = [
+        ("mass", |p, k| p.mechanical.mass_kg *= k),
+        ("springs", |p, k| p.mechanical.spring_n_per_m *= k),
+        ("k1", |p, k| p.magnet.k1_h_m *= k),
+        ("resistance", |p, k| p.magnet.resistance_ohm *= k),
+    ];
+    for (name, edit) in edits {
+        for d in [-0.02, -0.01, 0.01, 0.02] {
+            let mut p = *base;
+            edit(&mut p, 1.0 + d);
+            let f = fly(&p, law);
+            println!(
+                "  {name:>10}  {:+5.0} %  {:>11}  {:13.3}  {:4}  {}",
+                d * 100.0,
+                f.flight_ms.map_or("-".into(), |t| format!("{t:.3}")),
+                f.contact_mps,
+                if f.held { "yes" } else { "no" },
+                if f.bounced { "yes" } else { "no" },
+            );
+        }
+    }
+}
+
+/// The flight with penalties: what the search minimises.
+fn cost(p: &ActuatorParams, x: &[f64; 6], limit_mps: f64) -> f64 {
+    let f = fly(p, &CatchLaw(*x));
+    let Some(t) = f.flight_ms else {
+        return 100.0;
+    };
+    let fast = (f.contact_mps - limit_mps).max(0.0);
+    t + 50.0 * fast + if f.held && !f.bounced { 0.0 } else { 10.0 }
+}
+
+/// Nelder-Mead (reflection 1, expansion 2, contraction and shrink 1/2).
+fn nelder_mead(
+    f: &dyn Fn(&[f64; 6]) -> f64,
+    x0: [f64; 6],
+    step: [f64; 6],
+    iters: usize,
+) -> [f64; 6] {
+    const N: usize = 6;
+    let mut s: Vec<[f64; N]> = vec![x0];
+    for i in 0..N {
+        let mut x = x0;
+        x[i] += step[i];
+        s.push(x);
+    }
+    let mut fs: Vec<f64> = s.iter().map(f).collect();
+    let along = |c: &[f64; N], w: &[f64; N], k: f64| -> [f64; N] {
+        std::array::from_fn(|j| c[j] + k * (w[j] - c[j]))
+    };
+    for _ in 0..iters {
+        let mut order: Vec<usize> = (0..=N).collect();
+        order.sort_by(|&a, &b| fs[a].total_cmp(&fs[b]));
+        s = order.iter().map(|&i| s[i]).collect();
+        fs = order.iter().map(|&i| fs[i]).collect();
+        let c: [f64; N] =
+            std::array::from_fn(|j| s[..N].iter().map(|x| x[j]).sum::<f64>() / N as f64);
+        let xr = along(&c, &s[N], -1.0);
+        let fr = f(&xr);
+        if fr < fs[0] {
+            let xe = along(&c, &s[N], -2.0);
+            let fe = f(&xe);
+            (s[N], fs[N]) = if fe < fr { (xe, fe) } else { (xr, fr) };
+        } else if fr < fs[N - 1] {
+            (s[N], fs[N]) = (xr, fr);
+        } else {
+            let xc = along(&c, &s[N], 0.5);
+            let fc = f(&xc);
+            if fc < fs[N] {
+                (s[N], fs[N]) = (xc, fc);
+            } else {
+                for i in 1..=N {
+                    s[i] = along(&s[0], &s[i], 0.5);
+                    fs[i] = f(&s[i]);
+                }
+            }
+        }
+    }
+    let best = (0..=N)
+        .min_by(|&a, &b| fs[a].total_cmp(&fs[b]))
+        .unwrap_or(0);
+    s[best]
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let (mut runs, mut plot, mut sensitivity) = (50u64, None::<String>, false);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--sensitivity" => sensitivity = true,
+            "--runs" => runs = args.next().ok_or("--runs needs N")?.parse()?,
+            "--plot" => plot = Some(args.next().ok_or("--plot needs a file")?),
+            other => return Err(format!("unknown argument {other}").into()),
+        }
+    }
+    let p = ActuatorParams::default();
+    // Starts: the LQ plan's shape (full supply to the coasting flux, hold it, boost), and three
+    // with a braking phase before the catch.
+    let starts = [
+        [1.15, 3.0, 3.5, 3.5, 16.0, 0.0],
+        [1.0, 2.8, 3.2, 3.4, 16.0, -180.0],
+        [1.3, 2.5, 3.0, 3.3, 0.0, -100.0],
+        [0.8, 2.9, 3.3, 3.6, 30.0, 0.0],
+    ];
+    let step = [0.2, 0.3, 0.3, 0.3, 20.0, 60.0];
+    println!("fastest flights found on the model's own plant, open loop, no noise");
+    println!(
+        "  limit [m/s]  flight [ms]  contact [m/s]   t1     t2     t3     t4 [ms]   v2     v4 [V]"
+    );
+    let (mut frontier, mut law_for_sensitivity) = (Vec::new(), None);
+    for limit in [0.05, 0.1, 0.16, 0.2, 0.3, 0.4] {
+        let f = |x: &[f64; 6]| cost(&p, x, limit);
+        let best = starts
+            .iter()
+            .map(|&x0| nelder_mead(&f, x0, step, 400))
+            .min_by(|a, b| f(a).total_cmp(&f(b)))
+            .ok_or("no start")?;
+        let fl = fly(&p, &CatchLaw(best));
+        let ok = fl.held && !fl.bounced && fl.contact_mps <= limit + 1e-3;
+        let t = fl
+            .flight_ms
+            .filter(|_| ok)
+            .ok_or("no flight within the limit found")?;
+        let [t1, t2, t3, t4, v2, v4] = best;
+        println!(
+            "  {limit:11.2}  {t:11.3}  {:13.3}  {t1:5.3}  {t2:5.3}  {t3:5.3}  {t4:5.3}  {v2:6.1} {v4:6.1}",
+            fl.contact_mps
+        );
+        frontier.push((t, fl.contact_mps));
+        if limit == 0.1 {
+            law_for_sensitivity = Some(CatchLaw(best));
+        }
+    }
+    if let Some(law) = law_for_sensitivity.filter(|_| sensitivity) {
+        open_loop_sensitivity(&p, &law);
+    }
+    let exact = Scenario::from_toml_str(&std::fs::read_to_string("deploy/scenarios/exact.toml")?)?;
+    let paper = Scenario::paper();
+    println!("the LQ controller by the contact velocity of its plan (the default plan: 0.2 m/s)");
+    println!("  plan [m/s]  exact plant: contact [m/s] flight [ms]  paper scenario, {runs} runs: contact mean [m/s] transition mean [ms] failures");
+    let (mut lq_exact, mut lq_paper) = (Vec::new(), Vec::new());
+    for plan in [0.05, 0.1, 0.15, 0.2, 0.3] {
+        let mut config = ControllerChoice::Lq.config();
+        if let ControllerKind::Lq(s) = &mut config.kind {
+            s.plan.contact_velocity_mps = plan;
+        }
+        let one = |scenario: &Scenario, n: u64| -> Result<Summary, Box<dyn std::error::Error>> {
+            let bench = Testbench::with_config(scenario, ControllerChoice::Lq, config)?;
+            Ok(Summary::of(&bench.run_many(0..n, &RunOptions::default())?))
+        };
+        let (e, s) = (one(&exact, 1)?, one(&paper, runs)?);
+        let get = |x: Option<f64>| x.ok_or("no landing");
+        let (ev, et) = (
+            get(e.contact_velocity_mps.mean)?,
+            get(e.transition_ms.mean)?,
+        );
+        let (pv, pt) = (
+            get(s.contact_velocity_mps.mean)?,
+            get(s.transition_ms.mean)?,
+        );
+        println!(
+            "  {plan:10.2}  {ev:26.3} {et:11.3}  {pv:40.3} {pt:20.3} {:8}",
+            s.failures
+        );
+        lq_exact.push((et, ev));
+        lq_paper.push((pt, pv));
+    }
+    if let Some(path) = plot {
+        let fig = XyFigure::new(
+            "What the model allows: contact velocity against flight time",
+            "transition (departure to touch) [ms]",
+            "contact velocity [m/s]",
+        )
+        .series(Series::line(
+            "fastest found, open loop, model's own plant",
+            frontier,
+        ))
+        .series(Series::markers(
+            "LQ by plan contact, model's own plant",
+            lq_exact,
+        ))
+        .series(Series::markers(
+            format!("LQ by plan contact, paper scenario ({runs}-run means)"),
+            lq_paper,
+        ))
+        .series(Series::markers(
+            "paper P10 (experiment, 50 runs)",
+            vec![(3.42, 0.16)],
+        ))
+        .series(Series::dashed(
+            "issue 3: lq at most 0.16 m/s and 3.6 ms",
+            vec![(3.3, 0.16), (3.6, 0.16), (3.6, 0.0)],
+        ))
+        .series(Series::dashed(
+            "issue 3: lq-learn at most 0.05 m/s and 3.5 ms",
+            vec![(3.3, 0.05), (3.5, 0.05), (3.5, 0.0)],
+        ))
+        .x_range(3.3, 4.0)
+        .y_range(0.0, 0.45);
+        fig.write_svg(std::path::Path::new(&path))?;
+        println!("plot: {path}");
+    }
+    Ok(())
+}
