@@ -115,6 +115,17 @@ impl Default for LqSettings {
     }
 }
 
+/// The contact velocity the learning controller's plan lands with on the model [m/s] (the
+/// plain LQ's: 0.2). Over 1000 runs of the paper scenario (`lq_study -- --runs 1000 --learn`
+/// with `contact=` and `near_v=`, seeds 1-3) this and [`LEARNING_NEAR_VELOCITY_MPS`] land at
+/// 0.147-0.150 m/s (p99 0.242-0.245) instead of 0.179-0.182 (p99 0.273-0.278) in the same
+/// 3.83-3.84 ms, and fail none (the plain settings: one late run on seed 1).
+pub const LEARNING_PLAN_CONTACT_MPS: f64 = 0.1;
+
+/// The learning controller's near-stage speed weight, the largest acceptable speed error [m/s]
+/// (the plain LQ's: 0.05).
+pub const LEARNING_NEAR_VELOCITY_MPS: f64 = 0.2;
+
 /// Which law drives the catching coil during the flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
 // The LQ settings (with the gas table) are a few hundred bytes and copied only when a controller
@@ -133,11 +144,24 @@ impl ControllerKind {
         ControllerKind::Lq(LqSettings::default())
     }
 
-    /// The same with cycle-to-cycle learning of the feedforward.
+    /// The same with cycle-to-cycle learning of the feedforward. The learning puts right, from
+    /// cycle to cycle, the energy a plant off the model lands with, so the plan aims softer
+    /// ([`LEARNING_PLAN_CONTACT_MPS`]) and the near stage leans less on the velocity estimate,
+    /// which feeds the position sensor's noise into the catching flux
+    /// ([`LEARNING_NEAR_VELOCITY_MPS`]).
     pub fn lq_learn() -> Self {
+        let plain = LqSettings::default();
         ControllerKind::Lq(LqSettings {
             learning: true,
-            ..LqSettings::default()
+            plan: ReferencePlan {
+                contact_velocity_mps: LEARNING_PLAN_CONTACT_MPS,
+                ..plain.plan
+            },
+            near: LqWeights {
+                velocity_mps: LEARNING_NEAR_VELOCITY_MPS,
+                ..plain.near
+            },
+            ..plain
         })
     }
 }

@@ -47,7 +47,14 @@ fn learning_lowers_the_contact_velocity_on_the_same_plants() {
         lq.contact_velocity_mps.mean.unwrap(),
         learn.contact_velocity_mps.mean.unwrap(),
     );
-    assert!(b < 0.88 * a, "lq {a} m/s, lq-learn after warm-up {b} m/s");
+    // 0.225 and 0.153 m/s: the learning controller's softer plan and lighter velocity feedback
+    // near the seat (LEARNING_PLAN_CONTACT_MPS, LEARNING_NEAR_VELOCITY_MPS) take a third off.
+    assert!(b < 0.75 * a, "lq {a} m/s, lq-learn after warm-up {b} m/s");
+    assert_eq!(learn.failures, 0, "{learn:?}");
+    let p99 = learn.contact_velocity_mps.p99.unwrap();
+    assert!(p99 < 0.25, "lq-learn p99 {p99} m/s");
+    let t = learn.transition_ms.mean.unwrap();
+    assert!(t < 3.85, "lq-learn mean transition {t} ms");
 }
 
 #[test]
