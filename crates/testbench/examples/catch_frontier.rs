@@ -2,12 +2,14 @@
 //! own plant, open loop and noise free, for a limit on the contact velocity, against what the
 //! LQ controller achieves with its plan (docs/control.md, "What the model allows").
 //!
-//! The catching coil's voltage is bang-bang with two free levels: +supply until t1, v2 until t2,
-//! +supply until t3, v4 until t4, +supply until the touch, then the landing current of 1 A. The
+//! The catching coil's voltage is bang-bang with three free levels: +supply until t1, v2 until
+//! t2, +supply until t3, v4 until t4, +supply until t5, v6 until t6, +supply until the touch,
+//! then the landing current of 1 A (nine parameters; with t5 = t6 it is the two-level law). The
 //! releasing coil gets the controller's release: the reverse pulse until its current is zero,
-//! then a current loop at zero. Nelder-Mead from four starts minimises the flight (departure to
-//! first touch) with penalties for a touch faster than the limit, a bounce or no hold on the
-//! seat at the end of the 8 ms window. It is a search, not a proof: a richer voltage law may
+//! then a current loop at zero. Nelder-Mead minimises the flight (departure to first touch), with
+//! penalties for a touch faster than the limit, a bounce or no hold on the seat at the end of the
+//! 8 ms window: from seven starts and the neighbouring limit's best, in two passes over the
+//! limits (up and down), restarted from each best. It is a search, not a proof: a richer voltage law may
 //! find a little more, none found here beats the flight time the table shows.
 //!
 //! `cargo run --release -p camless-testbench --example catch_frontier -- [--runs N]
@@ -29,23 +31,34 @@ const WINDOW_S: f64 = 8e-3;
 const LANDING_CURRENT_A: f64 = 1.0;
 /// Proportional gain of the simple current loops [V/A].
 const CURRENT_GAIN_V_PER_A: f64 = 2000.0;
+/// Nelder-Mead iterations per start.
+const SEARCH_ITERATIONS: usize = 1500;
 /// A touch more than this off the seat afterwards is a bounce [m].
 const BOUNCE_M: f64 = 0.1e-3;
 
-/// The catching voltage law: switching times [ms from the command] and the two free levels [V].
+/// Parameters of the catching voltage law: six switching times [ms from the command] and the
+/// three free levels [V].
+const PARAMETERS: usize = 9;
+
+/// The catching voltage law: switching times [ms from the command] and the free levels [V].
 #[derive(Debug, Clone, Copy)]
-struct CatchLaw([f64; 6]);
+struct CatchLaw([f64; PARAMETERS]);
 
 impl CatchLaw {
     fn voltage(&self, t_ms: f64, supply: f64) -> f64 {
-        let [t1, t2, t3, t4, v2, v4] = self.0;
-        if t_ms < t1 || (t_ms >= t2 && t_ms < t3) || t_ms >= t4 {
+        let [t1, t2, t3, t4, t5, t6, v2, v4, v6] = self.0;
+        let level = if t_ms < t1 || (t_ms >= t2 && t_ms < t3) || (t_ms >= t4 && t_ms < t5) {
             supply
         } else if t_ms < t2 {
-            v2.clamp(-supply, supply)
+            v2
+        } else if t_ms < t4 {
+            v4
+        } else if t_ms < t6 {
+            v6
         } else {
-            v4.clamp(-supply, supply)
-        }
+            supply
+        };
+        level.clamp(-supply, supply)
     }
 }
 
@@ -132,10 +145,11 @@ fn open_loop_sensitivity(base: &ActuatorParams, law: &CatchLaw) {
             edit(&mut p, 1.0 + d);
             let f = fly(&p, law);
             println!(
-                "  {name:>10}  {:+5.0} %  {:>11}  {:13.3}  {:4}  {}",
+                "  {name:>10}  {:+5.0} %  {:>11}  {:>13}  {:4}  {}",
                 d * 100.0,
                 f.flight_ms.map_or("-".into(), |t| format!("{t:.3}")),
-                f.contact_mps,
+                f.flight_ms
+                    .map_or("-".into(), |_| format!("{:.3}", f.contact_mps)),
                 if f.held { "yes" } else { "no" },
                 if f.bounced { "yes" } else { "no" },
             );
@@ -144,7 +158,7 @@ fn open_loop_sensitivity(base: &ActuatorParams, law: &CatchLaw) {
 }
 
 /// The flight with penalties: what the search minimises.
-fn cost(p: &ActuatorParams, x: &[f64; 6], limit_mps: f64) -> f64 {
+fn cost(p: &ActuatorParams, x: &[f64; PARAMETERS], limit_mps: f64) -> f64 {
     let f = fly(p, &CatchLaw(*x));
     let Some(t) = f.flight_ms else {
         return 100.0;
@@ -155,12 +169,12 @@ fn cost(p: &ActuatorParams, x: &[f64; 6], limit_mps: f64) -> f64 {
 
 /// Nelder-Mead (reflection 1, expansion 2, contraction and shrink 1/2).
 fn nelder_mead(
-    f: &dyn Fn(&[f64; 6]) -> f64,
-    x0: [f64; 6],
-    step: [f64; 6],
+    f: &dyn Fn(&[f64; PARAMETERS]) -> f64,
+    x0: [f64; PARAMETERS],
+    step: [f64; PARAMETERS],
     iters: usize,
-) -> [f64; 6] {
-    const N: usize = 6;
+) -> [f64; PARAMETERS] {
+    const N: usize = PARAMETERS;
     let mut s: Vec<[f64; N]> = vec![x0];
     for i in 0..N {
         let mut x = x0;
@@ -217,36 +231,69 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let p = ActuatorParams::default();
-    // Starts: the LQ plan's shape (full supply to the coasting flux, hold it, boost), and three
-    // with a braking phase before the catch.
+    // Starts: the LQ plan's shape (full supply to the coasting flux, hold it, boost), three
+    // with a braking phase before the catch, and one with two braking phases.
     let starts = [
-        [1.15, 3.0, 3.5, 3.5, 16.0, 0.0],
-        [1.0, 2.8, 3.2, 3.4, 16.0, -180.0],
-        [1.3, 2.5, 3.0, 3.3, 0.0, -100.0],
-        [0.8, 2.9, 3.3, 3.6, 30.0, 0.0],
+        [1.15, 3.0, 3.5, 3.5, 3.5, 3.5, 16.0, 0.0, 0.0],
+        [1.0, 2.8, 3.2, 3.4, 3.5, 3.6, 16.0, -180.0, 0.0],
+        [1.3, 2.5, 3.0, 3.3, 3.45, 3.6, 0.0, -100.0, -100.0],
+        [0.8, 2.9, 3.3, 3.6, 3.7, 3.75, 30.0, 0.0, 0.0],
+        [1.0, 2.0, 2.5, 3.0, 3.3, 3.5, 10.0, 0.0, -180.0],
+        // Two shapes earlier searches ended in: a late boost held to the touch, and a boost
+        // with a full brake.
+        [1.24, 3.16, 3.33, 3.65, 3.7, 3.75, 25.0, 0.0, 0.0],
+        [1.17, 2.8, 3.21, 3.44, 3.5, 3.6, 20.0, -180.0, 0.0],
     ];
-    let step = [0.2, 0.3, 0.3, 0.3, 20.0, 60.0];
+    let step = [0.2, 0.3, 0.3, 0.2, 0.2, 0.2, 20.0, 60.0, 60.0];
     println!("fastest flights found on the model's own plant, open loop, no noise");
     println!(
-        "  limit [m/s]  flight [ms]  contact [m/s]   t1     t2     t3     t4 [ms]   v2     v4 [V]"
+        "  limit [m/s]  flight [ms]  contact [m/s]   t1     t2     t3     t4     t5     t6 [ms]   v2     v4     v6 [V]"
     );
     let (mut frontier, mut law_for_sensitivity) = (Vec::new(), None);
-    for limit in [0.05, 0.1, 0.16, 0.2, 0.3, 0.4] {
-        let f = |x: &[f64; 6]| cost(&p, x, limit);
-        let best = starts
-            .iter()
-            .map(|&x0| nelder_mead(&f, x0, step, 400))
-            .min_by(|a, b| f(a).total_cmp(&f(b)))
-            .ok_or("no start")?;
+    const LIMITS: [f64; 6] = [0.05, 0.1, 0.16, 0.2, 0.3, 0.4];
+    // Two passes of continuation, from the softest limit up and from the hardest down; each
+    // limit keeps the faster of its two laws.
+    let mut laws: [Option<[f64; PARAMETERS]>; 6] = [None; 6];
+    for pass in [false, true] {
+        let mut previous: Option<[f64; PARAMETERS]> = None;
+        let order: Vec<usize> = if pass {
+            (0..6).rev().collect()
+        } else {
+            (0..6).collect()
+        };
+        for k in order {
+            let limit = LIMITS[k];
+            let f = |x: &[f64; PARAMETERS]| cost(&p, x, limit);
+            // Every start, then the neighbouring limit's best (the curve is continuous), then
+            // a restart from the best so far: Nelder-Mead is a local search.
+            let mut best = starts
+                .iter()
+                .chain(previous.iter())
+                .chain(laws[k].iter())
+                .map(|&x0| nelder_mead(&f, x0, step, SEARCH_ITERATIONS))
+                .min_by(|a, b| f(a).total_cmp(&f(b)))
+                .ok_or("no start")?;
+            let again = nelder_mead(&f, best, step, SEARCH_ITERATIONS);
+            if f(&again) < f(&best) {
+                best = again;
+            }
+            if laws[k].is_none_or(|l| f(&best) < f(&l)) {
+                laws[k] = Some(best);
+            }
+            previous = laws[k];
+        }
+    }
+    for (k, law) in laws.iter().enumerate() {
+        let (limit, best) = (LIMITS[k], law.ok_or("no law")?);
         let fl = fly(&p, &CatchLaw(best));
         let ok = fl.held && !fl.bounced && fl.contact_mps <= limit + 1e-3;
         let t = fl
             .flight_ms
             .filter(|_| ok)
             .ok_or("no flight within the limit found")?;
-        let [t1, t2, t3, t4, v2, v4] = best;
+        let [t1, t2, t3, t4, t5, t6, v2, v4, v6] = best;
         println!(
-            "  {limit:11.2}  {t:11.3}  {:13.3}  {t1:5.3}  {t2:5.3}  {t3:5.3}  {t4:5.3}  {v2:6.1} {v4:6.1}",
+            "  {limit:11.2}  {t:11.3}  {:13.3}  {t1:5.3}  {t2:5.3}  {t3:5.3}  {t4:5.3}  {t5:5.3}  {t6:5.3}  {v2:6.1} {v4:6.1} {v6:6.1}",
             fl.contact_mps
         );
         frontier.push((t, fl.contact_mps));
