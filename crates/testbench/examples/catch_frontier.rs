@@ -23,7 +23,8 @@ use camless_plot::{Series, XyFigure};
 use camless_testbench::runner::DEFAULT_METHOD;
 use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
 
-/// The voltage is held over this interval [s].
+/// The voltage is held over this interval [s]: finer than the controller's 50 us sample, so the
+/// search errs on the fast side.
 const INPUT_STEP_S: f64 = 10e-6;
 /// Observation window from the release command [s] (the testbench's).
 const WINDOW_S: f64 = 8e-3;
