@@ -12,9 +12,10 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// A wake-up this much later than asked is a stall [s]: above the scheduler's batch jitter,
-/// below the valves' lead (60 ms; it was 15 ms when this was chosen). Shorter hiccups can still cost deadlines (after one, all the
-/// valves due queue for the two cores; docs/service.md has a run that missed 5 with no stall
-/// counted), so a run without stalls is not proof that the machine kept up.
+/// below the valves' lead (60 ms; it was 15 ms when this was chosen). Shorter hiccups can still
+/// cost deadlines (after one, all the valves due queue for the two cores; docs/service.md has
+/// a run that missed 5 with no stall counted), so a run without stalls is not proof that the
+/// machine kept up.
 pub const STALL_S: f64 = 10e-3;
 /// How long the watching thread asks to sleep.
 const NAP: Duration = Duration::from_millis(2);

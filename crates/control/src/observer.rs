@@ -146,10 +146,10 @@ fn flux_derivatives_at(
 /// 100 1/s), so its own integration error stays far below what the sensor resolves: over a
 /// release and 4.2 ms of flight without corrections, 0.06 um and 0.1 mm/s against 50 substeps
 /// (1 substep: 0.7 um, under the 1 um quantum but not far; the unit test
-/// `the_observer_s_substeps_integrate_its_model_far_below_the_sensor_s_quantum`). In closed loop 1, 2
-/// and 5 gave the same figures to the digits reported (200 runs of the paper scenario, the
-/// engine at 1500 rpm seeds 1-2, the robustness grid), and an LQ tick takes half the time
-/// it took with 5 (BENCHMARKS.md).
+/// `the_observer_s_substeps_integrate_its_model_far_below_the_sensor_s_quantum`). In a trial
+/// with this constant changed (commit e89354a), 1, 2 and 5 gave the same closed-loop figures
+/// to the digits reported (200 runs of the paper scenario, the engine at 1500 rpm seeds 1-2,
+/// the robustness grid), and an LQ tick takes half the time it took with 5 (BENCHMARKS.md).
 pub const OBSERVER_SUBSTEPS: u32 = 2;
 
 /// The observer: the model's state, advanced each sample and corrected.

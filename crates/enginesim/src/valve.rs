@@ -146,10 +146,11 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// micrometres vary from one flight to the next, and the touch is what times a closing. On
 /// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, with this
 /// constant changed (at 9f4b3d9, when it set the openings' plan too): plans of 0.2 m/s gave a
-/// timing error p99 of 1.32 / 1.63 deg (contact 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg
-/// (0.361 / 0.339 m/s); 0.25 also failed none of seeds 3-5 (p99 0.78, 0.77, 0.86 deg) but
-/// leaves little of the 1 degree. Before the observer's poles were placed in sampled time
-/// (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and 0.80 / 0.69 deg.
+/// timing error p99 of 1.32 / 1.63 deg (contact 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg
+/// (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg (0.361 / 0.339 m/s); 0.25 also failed none
+/// of seeds 3-5 (p99 0.78, 0.77, 0.86 deg) but leaves little of the 1 degree. Before the
+/// observer's poles were placed in sampled time (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and
+/// 0.80 / 0.69 deg.
 pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
 
 /// The contact velocity an engine valve's opening plan asks for [m/s]: an opening is timed by

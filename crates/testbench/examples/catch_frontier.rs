@@ -9,8 +9,8 @@
 //! then a current loop at zero. Nelder-Mead minimises the flight (departure to first touch), with
 //! penalties for a touch faster than the limit, a bounce or no hold on the seat at the end of the
 //! 8 ms window: from seven starts and the neighbouring limit's best, in two passes over the
-//! limits (up and down), restarted from each best. It is a search, not a proof: a richer voltage law may
-//! find a little more, none found here beats the flight time the table shows.
+//! limits (up and down), restarted from each best. It is a search, not a proof: a richer
+//! voltage law or search may find faster flights than the table shows.
 //!
 //! `cargo run --release -p camless-testbench --example catch_frontier -- [--runs N]
 //! [--plot FILE.svg] [--sensitivity]` (N: runs of the paper scenario per plan, default 50;
@@ -32,6 +32,10 @@ const WINDOW_S: f64 = 8e-3;
 const LANDING_CURRENT_A: f64 = 1.0;
 /// Proportional gain of the simple current loops [V/A].
 const CURRENT_GAIN_V_PER_A: f64 = 2000.0;
+/// The contact-velocity limits searched [m/s].
+const LIMITS: [f64; 6] = [0.05, 0.1, 0.16, 0.2, 0.3, 0.4];
+/// The limit whose law `--sensitivity` flies on plants off the model [m/s].
+const SENSITIVITY_LIMIT_MPS: f64 = 0.1;
 /// Nelder-Mead iterations per start.
 const SEARCH_ITERATIONS: usize = 1500;
 /// A touch more than this off the seat afterwards is a bounce [m].
@@ -66,15 +70,22 @@ impl CatchLaw {
 /// What one flight did.
 #[derive(Debug, Clone, Copy)]
 struct Flight {
-    flight_ms: Option<f64>,
-    contact_mps: f64,
+    /// Flight time (departure to first touch) [ms] and contact velocity [m/s], if it touched.
+    landing: Option<(f64, f64)>,
     held: bool,
     bounced: bool,
 }
 
+/// A proportional current loop within the supply, as the controller's holding and landing
+/// loops: r i_target + k (i_target - i).
+fn current_loop(p: &ActuatorParams, target_a: f64, current_a: f64) -> f64 {
+    let supply = p.driver.supply_v;
+    (p.magnet.resistance_ohm * target_a + CURRENT_GAIN_V_PER_A * (target_a - current_a))
+        .clamp(-supply, supply)
+}
+
 fn fly(p: &ActuatorParams, law: &CatchLaw) -> Flight {
     let supply = p.driver.supply_v;
-    let r = p.magnet.resistance_ohm;
     let mut a = Actuator::new(*p, ActuatorState::held(p, Seat::Upper, 0.4), DEFAULT_METHOD);
     let (mut pulse, mut depart, mut touch, mut bounced) = (true, None, None, false);
     let steps = (WINDOW_S / INPUT_STEP_S).round() as usize;
@@ -82,13 +93,14 @@ fn fly(p: &ActuatorParams, law: &CatchLaw) -> Flight {
         let t_ms = k as f64 * INPUT_STEP_S * 1e3;
         let (iu, il) = (a.state.current_upper_a, a.state.current_lower_a);
         pulse &= iu > 0.0;
-        let loop_to = |target: f64, i: f64| {
-            (r * target + CURRENT_GAIN_V_PER_A * (target - i)).clamp(-supply, supply)
-        };
         let u = PlantInput {
-            voltage_upper_v: if pulse { -supply } else { loop_to(0.0, iu) },
+            voltage_upper_v: if pulse {
+                -supply
+            } else {
+                current_loop(p, 0.0, iu)
+            },
             voltage_lower_v: match touch {
-                Some(_) => loop_to(LANDING_CURRENT_A, il),
+                Some(_) => current_loop(p, LANDING_CURRENT_A, il),
                 None => law.voltage(t_ms, supply),
             },
             gas_force_n: 0.0,
@@ -112,20 +124,10 @@ fn fly(p: &ActuatorParams, law: &CatchLaw) -> Flight {
         }
         bounced |= touch.is_some() && a.state.position_m > -p.mechanical.half_travel_m + BOUNCE_M;
     }
-    let held = a.state.contact == Contact::Seated(Seat::Lower);
-    match (depart, touch) {
-        (Some(d), Some((t, v))) => Flight {
-            flight_ms: Some((t - d) * 1e3),
-            contact_mps: v,
-            held,
-            bounced,
-        },
-        _ => Flight {
-            flight_ms: None,
-            contact_mps: f64::NAN,
-            held,
-            bounced,
-        },
+    Flight {
+        landing: depart.zip(touch).map(|(d, (t, v))| ((t - d) * 1e3, v)),
+        held: a.state.contact == Contact::Seated(Seat::Lower),
+        bounced,
     }
 }
 
@@ -145,12 +147,12 @@ fn open_loop_sensitivity(base: &ActuatorParams, law: &CatchLaw) {
             let mut p = *base;
             edit(&mut p, 1.0 + d);
             let f = fly(&p, law);
+            let (flight, contact) = f.landing.map_or(("-".into(), "-".into()), |(t, v)| {
+                (format!("{t:.3}"), format!("{v:.3}"))
+            });
             println!(
-                "  {name:>10}  {:+5.0} %  {:>11}  {:>13}  {:4}  {}",
+                "  {name:>10}  {:+5.0} %  {flight:>11}  {contact:>13}  {:4}  {}",
                 d * 100.0,
-                f.flight_ms.map_or("-".into(), |t| format!("{t:.3}")),
-                f.flight_ms
-                    .map_or("-".into(), |_| format!("{:.3}", f.contact_mps)),
                 if f.held { "yes" } else { "no" },
                 if f.bounced { "yes" } else { "no" },
             );
@@ -161,20 +163,21 @@ fn open_loop_sensitivity(base: &ActuatorParams, law: &CatchLaw) {
 /// The flight with penalties: what the search minimises.
 fn cost(p: &ActuatorParams, x: &[f64; PARAMETERS], limit_mps: f64) -> f64 {
     let f = fly(p, &CatchLaw(*x));
-    let Some(t) = f.flight_ms else {
+    let Some((t, v)) = f.landing else {
         return 100.0;
     };
-    let fast = (f.contact_mps - limit_mps).max(0.0);
+    let fast = (v - limit_mps).max(0.0);
     t + 50.0 * fast + if f.held && !f.bounced { 0.0 } else { 10.0 }
 }
 
-/// Nelder-Mead (reflection 1, expansion 2, contraction and shrink 1/2).
+/// Nelder-Mead (reflection 1, expansion 2, contraction and shrink 1/2): the best point found
+/// and its value.
 fn nelder_mead(
     f: &dyn Fn(&[f64; PARAMETERS]) -> f64,
     x0: [f64; PARAMETERS],
     step: [f64; PARAMETERS],
     iters: usize,
-) -> [f64; PARAMETERS] {
+) -> ([f64; PARAMETERS], f64) {
     const N: usize = PARAMETERS;
     let mut s: Vec<[f64; N]> = vec![x0];
     for i in 0..N {
@@ -217,7 +220,7 @@ fn nelder_mead(
     let best = (0..=N)
         .min_by(|&a, &b| fs[a].total_cmp(&fs[b]))
         .unwrap_or(0);
-    s[best]
+    (s[best], fs[best])
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -251,61 +254,60 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "  limit [m/s]  flight [ms]  contact [m/s]   t1     t2     t3     t4     t5     t6 [ms]   v2     v4     v6 [V]"
     );
     let (mut frontier, mut law_for_sensitivity) = (Vec::new(), None);
-    const LIMITS: [f64; 6] = [0.05, 0.1, 0.16, 0.2, 0.3, 0.4];
     // Two passes of continuation, from the softest limit up and from the hardest down; each
     // limit keeps the faster of its two laws.
-    let mut laws: [Option<[f64; PARAMETERS]>; 6] = [None; 6];
-    for pass in [false, true] {
+    // The best law of each limit and its cost.
+    let mut laws: [Option<([f64; PARAMETERS], f64)>; LIMITS.len()] = [None; LIMITS.len()];
+    for descending in [false, true] {
         let mut previous: Option<[f64; PARAMETERS]> = None;
-        let order: Vec<usize> = if pass {
-            (0..6).rev().collect()
-        } else {
-            (0..6).collect()
-        };
+        let mut order: Vec<usize> = (0..LIMITS.len()).collect();
+        if descending {
+            order.reverse();
+        }
         for k in order {
             let limit = LIMITS[k];
             let f = |x: &[f64; PARAMETERS]| cost(&p, x, limit);
             // Every start, then the neighbouring limit's best (the curve is continuous), then
             // a restart from the best so far: Nelder-Mead is a local search.
-            let mut best = starts
+            let searched = starts
                 .iter()
                 .chain(previous.iter())
-                .chain(laws[k].iter())
+                .chain(laws[k].iter().map(|(x, _)| x))
                 .map(|&x0| nelder_mead(&f, x0, step, SEARCH_ITERATIONS))
-                .min_by(|a, b| f(a).total_cmp(&f(b)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
                 .ok_or("no start")?;
-            let again = nelder_mead(&f, best, step, SEARCH_ITERATIONS);
-            if f(&again) < f(&best) {
-                best = again;
-            }
-            if laws[k].is_none_or(|l| f(&best) < f(&l)) {
+            let again = nelder_mead(&f, searched.0, step, SEARCH_ITERATIONS);
+            let best = if again.1 < searched.1 {
+                again
+            } else {
+                searched
+            };
+            if laws[k].is_none_or(|(_, c)| best.1 < c) {
                 laws[k] = Some(best);
             }
-            previous = laws[k];
+            previous = laws[k].map(|(x, _)| x);
         }
     }
-    for (k, law) in laws.iter().enumerate() {
-        let (limit, best) = (LIMITS[k], law.ok_or("no law")?);
+    for (&limit, law) in LIMITS.iter().zip(&laws) {
+        let (best, _) = law.ok_or("no law")?;
         let fl = fly(&p, &CatchLaw(best));
-        let ok = fl.held && !fl.bounced && fl.contact_mps <= limit + 1e-3;
-        let t = fl
-            .flight_ms
-            .filter(|_| ok)
+        let (t, v) = fl
+            .landing
+            .filter(|&(_, v)| fl.held && !fl.bounced && v <= limit + 1e-3)
             .ok_or("no flight within the limit found")?;
         let [t1, t2, t3, t4, t5, t6, v2, v4, v6] = best;
         println!(
-            "  {limit:11.2}  {t:11.3}  {:13.3}  {t1:5.3}  {t2:5.3}  {t3:5.3}  {t4:5.3}  {t5:5.3}  {t6:5.3}  {v2:6.1} {v4:6.1} {v6:6.1}",
-            fl.contact_mps
+            "  {limit:11.2}  {t:11.3}  {v:13.3}  {t1:5.3}  {t2:5.3}  {t3:5.3}  {t4:5.3}  {t5:5.3}  {t6:5.3}  {v2:6.1} {v4:6.1} {v6:6.1}"
         );
-        frontier.push((t, fl.contact_mps));
-        if limit == 0.1 {
+        frontier.push((t, v));
+        if limit == SENSITIVITY_LIMIT_MPS {
             law_for_sensitivity = Some(CatchLaw(best));
         }
     }
     if let Some(law) = law_for_sensitivity.filter(|_| sensitivity) {
         open_loop_sensitivity(&p, &law);
     }
-    let exact = Scenario::from_toml_str(&std::fs::read_to_string("deploy/scenarios/exact.toml")?)?;
+    let exact = Scenario::from_toml_str(include_str!("../../../deploy/scenarios/exact.toml"))?;
     let paper = Scenario::paper();
     println!("the LQ controller by the contact velocity of its plan (the default plan: 0.2 m/s)");
     println!("  plan [m/s]  exact plant: contact [m/s] flight [ms]  paper scenario, {runs} runs: contact mean [m/s] transition mean [ms] failures");
