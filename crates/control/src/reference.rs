@@ -107,8 +107,8 @@ pub struct ReferencePlan {
     /// Contact velocity the model should land with [m/s].
     pub contact_velocity_mps: f64,
     /// The contact velocity of the openings (towards the lower seat) where it differs [m/s]:
-    /// an engine times an opening by its departure and a closing by its touch, so only the
-    /// closing pays for a soft landing in timing.
+    /// an engine valve's opening lands on the open seat, where nothing times it, so its
+    /// softness is only the actuator's wear and noise.
     pub opening_contact_velocity_mps: Option<f64>,
     /// Catching force at the touch as a multiple of the springs' force on the seat.
     pub holding_margin: f64,
@@ -578,16 +578,7 @@ impl Reference {
         window_m: f64,
     ) -> LearningGrid {
         let z0 = model.mechanical.half_travel_m;
-        let flight = &self.samples[..=self.contact_index.min(self.len - 1)];
-        let crossing = |level: f64| -> f64 {
-            let k = flight.partition_point(|r| r.position_m < level).max(1);
-            let k = k.min(flight.len() - 1);
-            let (a, b) = (flight[k - 1], flight[k]);
-            let w =
-                ((level - a.position_m) / (b.position_m - a.position_m).max(1e-15)).clamp(0.0, 1.0);
-            (k as f64 - 1.0 + w) * self.dt_s
-        };
-        let entry_s = crossing(z0 - window_m);
+        let entry_s = self.time_at_position(z0 - window_m);
         let touch_s = self.release_delay_s + self.transition_s;
         let window_s = (touch_s - entry_s).max(1e-6);
         // The model flown with the whole schedule raised by a small offset.
@@ -666,5 +657,17 @@ impl Reference {
 
     pub fn samples(&self) -> &[ReferenceSample] {
         &self.samples[..self.len]
+    }
+
+    /// When the planned flight first reaches `position_m` (travel frame), from the command
+    /// [s], interpolated between samples; the start or the touch where it lies outside.
+    pub fn time_at_position(&self, position_m: f64) -> f64 {
+        let flight = &self.samples[..=self.contact_index.min(self.len - 1)];
+        let k = flight.partition_point(|r| r.position_m < position_m).max(1);
+        let k = k.min(flight.len() - 1);
+        let (a, b) = (flight[k - 1], flight[k]);
+        let w = ((position_m - a.position_m) / (b.position_m - a.position_m).max(1e-15))
+            .clamp(0.0, 1.0);
+        (k as f64 - 1.0 + w) * self.dt_s
     }
 }

@@ -247,18 +247,10 @@ impl LqDesign {
             };
             let reference = Reference::plan(model, to, &plan, &flux_loop)
                 .map_err(|source| DesignError::Reference { to, source })?;
-            let cross = |s_mark: f64| {
-                let k = reference
-                    .samples()
-                    .iter()
-                    .position(|r| r.position_m >= s_mark)
-                    .unwrap_or(0)
-                    .max(1);
-                let (a, b) = (reference.samples()[k - 1], reference.samples()[k]);
-                let w = (s_mark - a.position_m) / (b.position_m - a.position_m).max(1e-15);
-                (k as f64 - 1.0 + w.clamp(0.0, 1.0)) * dt
-            };
-            let pace_marks_s = [cross(-settings.pace_mark_m), cross(settings.pace_mark_m)];
+            let pace_marks_s = [
+                reference.time_at_position(-settings.pace_mark_m),
+                reference.time_at_position(settings.pace_mark_m),
+            ];
             let learning =
                 reference.learning_grid(model, &settings.plan, settings.learning_window_m);
             Ok(DirectionDesign {

@@ -97,8 +97,13 @@ fn main() -> Result<(), ScheduleError> {
         cfg.valves.min_clearance_mm
     );
     let speeds = [800.0, 1000.0, 1200.0, 1500.0, 2000.0, 3000.0, 6000.0];
+    let base = format!(
+        "base timing (IVO {}, EVC {}, at {} mm lift)",
+        t.ivo_deg, t.evc_deg, t.checking_lift_mm
+    );
     for (label, ivo, evc) in [
-        ("base timing (IVO 360, EVC 360)", t.ivo_deg, t.evc_deg),
+        (base.as_str(), t.ivo_deg, t.evc_deg),
+        ("at the gas-exchange TDC (IVO 360, EVC 360)", 360.0, 360.0),
         ("anchors' cam timing (IVO 345, EVC 372)", 345.0, 372.0),
         ("bad: IVO 330 (30 BTDC)", 330.0, t.evc_deg),
         ("bad: EVC 400 (40 ATDC)", t.ivo_deg, 400.0),

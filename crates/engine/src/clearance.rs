@@ -64,6 +64,24 @@ impl EventLift {
         }
     }
 
+    /// How long a flank takes from the seat to `lift_mm` [s].
+    pub fn time_to_lift_s(&self, lift_mm: f64) -> f64 {
+        let c = (1.0 - 2.0 * lift_mm / self.full_lift_mm).clamp(-1.0, 1.0);
+        self.transition_s * c.acos() / PI
+    }
+
+    /// The event whose flanks cross `lift_mm` at the open and close instants (an engine's
+    /// angles are timed at its checking lift): the valve leaves the seat before the open angle
+    /// and lands after the close angle.
+    pub fn timed_at_lift(self, lift_mm: f64) -> Self {
+        let early = self.time_to_lift_s(lift_mm);
+        Self {
+            open_s: self.open_s - early,
+            close_s: self.close_s + early,
+            ..self
+        }
+    }
+
     /// Lift off the closed seat at time `t_s` [mm], 0 outside the event.
     pub fn lift_mm(&self, t_s: f64) -> f64 {
         if t_s <= self.open_s || t_s >= self.close_s {
@@ -125,8 +143,8 @@ pub fn reach_window_deg(config: &EngineConfig) -> f64 {
 }
 
 /// Checks one event given by its open and close angles in the cylinder's own cycle (0 = firing
-/// TDC; angles may run past 720 or below 0), flown at a constant `rpm` with transitions of
-/// `transition_s`.
+/// TDC; angles may run past 720 or below 0, timed at `timing.checking_lift_mm`), flown at a
+/// constant `rpm` with transitions of `transition_s`.
 pub fn check_event(
     config: &EngineConfig,
     open_deg: f64,
@@ -135,7 +153,8 @@ pub fn check_event(
     transition_s: f64,
 ) -> ClearanceCheck {
     let v = &config.valves;
-    let lift = EventLift::from_angles(open_deg, close_deg, rpm, transition_s, v.full_lift_mm);
+    let lift = EventLift::from_angles(open_deg, close_deg, rpm, transition_s, v.full_lift_mm)
+        .timed_at_lift(config.timing.checking_lift_mm);
     let half = reach_window_deg(config);
     let mut closest: Option<ClosestApproach> = None;
     // Every TDC (multiple of 360) whose window overlaps the event.

@@ -10,8 +10,10 @@
 //! "EVC 12° ATDC" is `evc_deg = 372`. The engine's crank angle (see [`crate::crank`]) is counted
 //! from the firing TDC of cylinder 1; cylinder k reaches its firing TDC at [`EngineConfig::phase_deg`].
 //!
-//! An event's open angle is where the valve leaves the closed seat, its close angle where it lands
-//! on the closed seat again (the seat timing of a cam, at zero check lift).
+//! An event's open angle is where the valve's lift rises through `timing.checking_lift_mm`, its
+//! close angle where the lift falls through it again (as cam timing is quoted at a checking
+//! lift): the valve leaves the closed seat a little before the open angle and lands on it a
+//! little after the close angle.
 
 use std::fmt;
 
@@ -103,6 +105,19 @@ pub struct BaseTiming {
     pub evo_deg: f64,
     /// Exhaust valve closing [deg], 300..=450 (60° BTDC to 90° ATDC).
     pub evc_deg: f64,
+    /// The checking lift the four angles are timed at [mm], 0.01..=2: an opening is where the
+    /// lift rises through it, a closing where it falls through it, as cam timing is quoted. A
+    /// soft landing's last micrometres vary in time from flight to flight; the gas flow has
+    /// all but stopped by then. Default [`DEFAULT_CHECKING_LIFT_MM`].
+    #[serde(default = "default_checking_lift_mm")]
+    pub checking_lift_mm: f64,
+}
+
+/// The checking lift of a configuration that gives none [mm] (0.006 in).
+pub const DEFAULT_CHECKING_LIFT_MM: f64 = 0.15;
+
+fn default_checking_lift_mm() -> f64 {
+    DEFAULT_CHECKING_LIFT_MM
 }
 
 /// Allowed engine speed.
@@ -473,6 +488,14 @@ impl EngineConfig {
             300.0,
             450.0,
             "deg of the cylinder cycle",
+        )?;
+        let half_lift_mm = 0.5 * self.valves.full_lift_mm;
+        check(
+            "timing.checking_lift_mm",
+            t.checking_lift_mm,
+            0.01,
+            2.0f64.min(half_lift_mm),
+            "mm (and below half the full lift)",
         )
     }
 

@@ -4,10 +4,13 @@
 //! piston-valve clearance.
 //!
 //! Targets are engine crank angles (unwrapped, from the firing TDC of cylinder 1; see
-//! [`crate::crank`]). The open angle is where the valve leaves the closed seat, the close angle
-//! where it lands on it again. Between them the valve flies open (one transition T), rests on
-//! the open seat (at least the minimum dwell), is released (release delay r) and flies back
-//! (T): an event shorter than `2 T + r + dwell` at the current speed cannot happen.
+//! [`crate::crank`]). The open angle is where the valve's lift rises through the checking lift,
+//! the close angle where it falls through it again. Between them the valve flies open (one
+//! transition T), rests on the open seat (at least the minimum dwell), is released (release
+//! delay r) and flies back (T): an event shorter than `2 T + r + dwell` at the current speed
+//! cannot happen. (Timed at the checking lift, the flights from the seat to it and from it to
+//! the seat lie outside the event, so the bound is conservative by those two fractions of a
+//! millisecond.)
 
 use std::fmt;
 

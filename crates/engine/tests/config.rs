@@ -2,7 +2,10 @@
 //! field, the value and the allowed range, unknown fields rejected.
 #![allow(clippy::unwrap_used)]
 
-use camless_engine::{ConfigError, EngineConfig, Layout, ValveId, ValveKind, DEFAULT_I4_TOML};
+use camless_engine::{
+    ConfigError, EngineConfig, Layout, ValveId, ValveKind, DEFAULT_CHECKING_LIFT_MM,
+    DEFAULT_I4_TOML,
+};
 
 fn deploy(name: &str) -> String {
     let path = format!("{}/../../deploy/config/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -92,6 +95,8 @@ fn out_of_range_values_name_field_value_and_range() {
     assert_names(&msg, &["timing.evo_deg", "got 20", "90..=240"]);
     let msg = error_for(|c| c.timing.ivc_deg = 720.0);
     assert_names(&msg, &["timing.ivc_deg", "got 720", "480..=690"]);
+    let msg = error_for(|c| c.timing.checking_lift_mm = 0.0);
+    assert_names(&msg, &["timing.checking_lift_mm", "got 0", "0.01..=2 mm"]);
     let msg = error_for(|c| c.speed.max_rpm = 500.0);
     assert_names(&msg, &["speed.max_rpm", "got 500", "800..=20000 rpm"]);
     let msg = error_for(|c| c.strategy.min_dwell_ms = 11.0);
@@ -106,7 +111,7 @@ fn out_of_range_values_name_field_value_and_range() {
         &[
             "strategy.early_ivc.ivc_at_low_load_deg",
             "got 350",
-            "timing.ivo_deg = 360",
+            "timing.ivo_deg = 362",
         ],
     );
     let msg = error_for(|c| c.exhaust_gas.evo_bar_at_full_load = 1.5);
@@ -175,6 +180,14 @@ fn unknown_and_missing_fields_and_bad_enums_are_rejected() {
     let missing = DEFAULT_I4_TOML.replace("rod_mm = 143.5\n", "");
     let err = EngineConfig::from_toml_str(&missing).unwrap_err();
     assert!(err.to_string().contains("missing field `rod_mm`"), "{err}");
+    // The one optional field: a file from before it times its events at the default lift.
+    let older = DEFAULT_I4_TOML.replace("checking_lift_mm = 0.15\n", "checking_lift_mm = 0.3\n");
+    let c = EngineConfig::from_toml_str(&older).unwrap();
+    assert_eq!(c.timing.checking_lift_mm, 0.3);
+    let older = DEFAULT_I4_TOML.replace("checking_lift_mm = 0.15\n", "");
+    assert_ne!(older, DEFAULT_I4_TOML);
+    let c = EngineConfig::from_toml_str(&older).unwrap();
+    assert_eq!(c.timing.checking_lift_mm, DEFAULT_CHECKING_LIFT_MM);
     let rule = DEFAULT_I4_TOML.replace("exhaust = \"centred\"", "exhaust = \"centered\"");
     let err = EngineConfig::from_toml_str(&rule).unwrap_err();
     assert!(err.to_string().contains("centered"), "{err}");

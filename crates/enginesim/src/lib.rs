@@ -34,7 +34,7 @@ mod valve;
 pub use valve::{
     engine_controller_config, first_planned_gas, plain_world, valve_bench, valve_world,
     EventTargets, ValveRunner, BLOWDOWN_PLAN_MARGIN, ENGINE_OPENING_PLAN_CONTACT_MPS,
-    ENGINE_PLAN_CONTACT_MPS, ESTIMATE_GAIN, MIN_WINDOW_S,
+    ESTIMATE_GAIN, MIN_WINDOW_S,
 };
 
 /// Most cycles one simulation runs.
@@ -278,6 +278,11 @@ pub struct LearnedTiming {
     pub close_release_delay_ms: f64,
     /// Transition of a closing [ms].
     pub close_transition_ms: f64,
+    /// Command to an opening's edge (the lift rising through the checking lift) [ms]: what the
+    /// opening's command is timed by.
+    pub open_edge_ms: f64,
+    /// Command to a closing's edge (the lift falling through the checking lift) [ms].
+    pub close_edge_ms: f64,
 }
 
 /// One valve's figures.
@@ -505,8 +510,15 @@ pub fn simulate_speed(
             let id = ids[k];
             let name = id.to_string();
             let bench = &designs[design_of[k]].1;
-            let mut runner =
-                ValveRunner::new(bench, k, &name, crank.clone(), gas_at_open[k], window_s)?;
+            let mut runner = ValveRunner::new(
+                bench,
+                k,
+                &name,
+                crank.clone(),
+                gas_at_open[k],
+                window_s,
+                config.timing.checking_lift_mm * 1e-3,
+            )?;
             let tdc_deg =
                 CYCLE_DEG * last_cycle as f64 + config.phase_deg(id.cylinder).unwrap_or(0.0);
             let span = trace

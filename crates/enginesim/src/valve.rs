@@ -141,35 +141,24 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
     world
 }
 
-/// The contact velocity an engine valve's catching plan asks for [m/s], harder than the
-/// valve's own default (`ReferencePlan`, 0.2 m/s). The softer a landing, the more its last
-/// micrometres vary from one flight to the next, and the touch is what times a closing. On
-/// the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), seed 1 / seed 2, with this
-/// constant changed (at 9f4b3d9, when it set the openings' plan too): plans of 0.2 m/s gave a
-/// timing error p99 of 1.32 / 1.63 deg (contact 0.292 / 0.273 m/s), 0.25 m/s 0.86 / 0.95 deg
-/// (0.326 / 0.305 m/s), 0.3 m/s 0.62 / 0.64 deg (0.361 / 0.339 m/s); 0.25 also failed none
-/// of seeds 3-5 (p99 0.78, 0.77, 0.86 deg) but leaves little of the 1 degree. Before the
-/// observer's poles were placed in sampled time (commit c3c8198): 2.30 / 1.99, 1.80 / 1.06 and
-/// 0.80 / 0.69 deg.
-pub const ENGINE_PLAN_CONTACT_MPS: f64 = 0.3;
-
-/// The contact velocity an engine valve's opening plan asks for [m/s]: an opening is timed by
-/// its departure, so its landing on the open seat can be softer without costing timing.
-/// Measured on the I4 as above (seeds 1-5): the intake openings land at 0.201 m/s (seed 1)
-/// instead of 0.332 with the closings' 0.3, the timing error p99 is the same to 0.01 deg, no
-/// transition fails. With this constant at 0.1: 0.172 m/s, but at 3000 rpm (seed 1, 100
-/// cycles) one intake opening took 4.7 ms and was not resting on its seat at the end of its
-/// window (3 failures with the events after it; none at 0.15 or 0.3). The exhaust openings
-/// do not change: against the blowdown their plan asks for a harder landing until it flies
-/// instead of creeping (0.45 m/s, docs/control.md).
+/// The contact velocity an engine valve's opening plan asks for [m/s], softer than the valve's
+/// default (`ReferencePlan`, 0.2 m/s, which its closings keep): nothing times the landing on
+/// the open seat. Measured on the I4 at 1500 rpm, load 0.6, 200 cycles (`camless sim`), when
+/// the events were timed by the departure and the touch (seeds 1-5): the intake openings
+/// land at 0.201 m/s (seed 1) instead of 0.332 with the closings' 0.3 of then, the timing error
+/// p99 the same to 0.01 deg, no transition failed. With this constant at 0.1: 0.172 m/s, but at
+/// 3000 rpm (seed 1, 100 cycles) one intake opening took 4.7 ms and was not resting on its
+/// seat at the end of its window (3 failures with the events after it; none at 0.15 or 0.3).
+/// The exhaust openings do not change: against the blowdown their plan asks for a harder
+/// landing until it flies instead of creeping (0.45 m/s, docs/control.md).
 pub const ENGINE_OPENING_PLAN_CONTACT_MPS: f64 = 0.15;
 
-/// The controller configuration of an engine valve: `controller`'s, with the engine's
-/// [`ENGINE_PLAN_CONTACT_MPS`] and [`ENGINE_OPENING_PLAN_CONTACT_MPS`].
+/// The controller configuration of an engine valve: `controller`'s, its openings planned at
+/// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] (its closings keep the controller's own plan: timed at
+/// the checking lift, a closing's touch costs no timing however soft).
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
     let mut config = controller.config();
     if let ControllerKind::Lq(settings) = &mut config.kind {
-        settings.plan.contact_velocity_mps = ENGINE_PLAN_CONTACT_MPS;
         settings.plan.opening_contact_velocity_mps = Some(ENGINE_OPENING_PLAN_CONTACT_MPS);
     }
     config
@@ -211,6 +200,10 @@ pub struct ValveRunner<'a> {
     open_transition_s: f64,
     close_release_s: f64,
     close_transition_s: f64,
+    /// Command to the opening's edge (the lift rising through the checking lift) [s].
+    open_edge_s: f64,
+    /// Command to the closing's edge (the lift falling through the checking lift) [s].
+    close_edge_s: f64,
     /// The loop of the last transition, recorded when tracing is on.
     trace: Option<TransitionTrace>,
 }
@@ -221,7 +214,9 @@ impl<'a> ValveRunner<'a> {
     /// controller's plans (an exhaust opening against the blowdown takes a millisecond longer
     /// than a closing), or from the scheduler's default timing for a controller without plans.
     /// `gas_at_open_n` is only reported; `window_s` is the longest measuring window of a
-    /// transition.
+    /// transition. Its events are timed where the lift crosses `checking_lift_m` (the edges of
+    /// docs/sim.md); the edge estimates start where the plans cross it, or at the departure
+    /// and the touch of the default timing.
     pub fn new(
         bench: &Testbench<'a>,
         index: usize,
@@ -229,19 +224,35 @@ impl<'a> ValveRunner<'a> {
         crank: Crank,
         gas_at_open_n: f64,
         window_s: f64,
+        checking_lift_m: f64,
     ) -> Result<Self, RunError> {
-        let session = bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?;
+        let mut session = bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?;
+        session.set_timing_gap(Some(checking_lift_m));
+        let z0 = session.plant_params().mechanical.half_travel_m;
         let d = ValveTiming::default();
+        let default = (
+            d.release_delay_s,
+            d.transition_s,
+            d.release_delay_s,
+            d.release_delay_s + d.transition_s,
+        );
+        // (release delay, transition, leaving the start seat's mark, reaching the target's),
+        // from the command.
         let planned = |to: Seat| {
             session
                 .controller()
                 .planned_reference(to)
-                .map_or((d.release_delay_s, d.transition_s), |r| {
-                    (r.release_delay_s, r.transition_s)
+                .map_or(default, |r| {
+                    (
+                        r.release_delay_s,
+                        r.transition_s,
+                        r.time_at_position(-z0 + checking_lift_m),
+                        r.time_at_position(z0 - checking_lift_m),
+                    )
                 })
         };
-        let (open_release_s, open_transition_s) = planned(Seat::Lower);
-        let (close_release_s, close_transition_s) = planned(Seat::Upper);
+        let (open_release_s, open_transition_s, open_edge_s, _) = planned(Seat::Lower);
+        let (close_release_s, close_transition_s, _, close_edge_s) = planned(Seat::Upper);
         Ok(Self {
             session,
             crank,
@@ -253,6 +264,8 @@ impl<'a> ValveRunner<'a> {
             open_transition_s,
             close_release_s,
             close_transition_s,
+            open_edge_s,
+            close_edge_s,
             trace: None,
         })
     }
@@ -295,6 +308,8 @@ impl<'a> ValveRunner<'a> {
             open_transition_ms: self.open_transition_s * 1e3,
             close_release_delay_ms: self.close_release_s * 1e3,
             close_transition_ms: self.close_transition_s * 1e3,
+            open_edge_ms: self.open_edge_s * 1e3,
+            close_edge_ms: self.close_edge_s * 1e3,
         }
     }
 
@@ -328,15 +343,12 @@ impl<'a> ValveRunner<'a> {
 
     /// When the opening of `event` is commanded, from the estimates now [s].
     pub fn open_command_s(&self, event: &EventTargets) -> f64 {
-        self.crank.time_at(event.open_deg) - self.open_release_s - self.half_sample_s()
+        self.crank.time_at(event.open_deg) - self.open_edge_s - self.half_sample_s()
     }
 
     /// When the closing of `event` is commanded, from the estimates now [s].
     pub fn close_command_s(&self, event: &EventTargets) -> f64 {
-        self.crank.time_at(event.close_deg)
-            - self.close_release_s
-            - self.close_transition_s
-            - self.half_sample_s()
+        self.crank.time_at(event.close_deg) - self.close_edge_s - self.half_sample_s()
     }
 
     /// The opening of `event` alone (the first half of [`ValveRunner::fly`]).
@@ -360,6 +372,7 @@ impl<'a> ValveRunner<'a> {
         let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
         let o = self.transition(Seat::Lower, t_open, w, trace);
         learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
+        learn_edge(&mut self.open_edge_s, o.leave_mark_ms, &o);
         self.record(event, EventKind::Open, &o, self.gas_at_open_n)
     }
 
@@ -377,6 +390,7 @@ impl<'a> ValveRunner<'a> {
         });
         let o = self.transition(Seat::Upper, t_close, w, trace);
         learn(&mut self.close_release_s, &mut self.close_transition_s, &o);
+        learn_edge(&mut self.close_edge_s, o.arrive_mark_ms, &o);
         self.record(event, EventKind::Close, &o, 0.0)
     }
 
@@ -434,9 +448,11 @@ impl<'a> ValveRunner<'a> {
         };
         let depart_deg = depart_s.map(|t| crank.angle_at(t));
         let touch_deg = touch_s.map(|t| crank.angle_at(t));
+        let edge_deg =
+            |mark_ms: Option<f64>| mark_ms.map(|m| crank.angle_at(o.command_s + m * 1e-3));
         let (target_deg, actual_deg) = match kind {
-            EventKind::Open => (e.open_deg, depart_deg),
-            EventKind::Close => (e.close_deg, touch_deg),
+            EventKind::Open => (e.open_deg, edge_deg(o.leave_mark_ms)),
+            EventKind::Close => (e.close_deg, edge_deg(o.arrive_mark_ms)),
         };
         EventRecord {
             valve_index: e.valve_index,
@@ -459,6 +475,15 @@ impl<'a> ValveRunner<'a> {
             clearance_flag: kind == EventKind::Open && e.clearance_flag,
             failures: o.failures,
         }
+    }
+}
+
+/// Updates an edge's estimate (command to the checking lift) from a transition whose valve
+/// was held when commanded: a departure that reached the lift, or a flight that reached it
+/// on the way in (an edge is where the gas flow stops or starts, whatever the landing did).
+fn learn_edge(edge_s: &mut f64, mark_ms: Option<f64>, o: &TransitionOutcome) {
+    if !o.failures.not_held {
+        update(edge_s, mark_ms.map(|x| x * 1e-3));
     }
 }
 

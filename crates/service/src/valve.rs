@@ -223,6 +223,7 @@ pub fn run_valve<T: Transport>(
         spec.crank()?,
         gas_at_open_n,
         spec.window_s(),
+        spec.engine.timing.checking_lift_mm * 1e-3,
     )?;
     runner.set_tracing(options.trace);
     drive(transport, &mut ports, st, &mut runner, spec, options)

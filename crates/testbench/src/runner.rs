@@ -358,6 +358,15 @@ pub struct TransitionOutcome {
     pub failures: Failures,
     /// The controller's weighted learning error after this transition [m], if it learns.
     pub error_norm_m: Option<f64>,
+    /// Command to where the armature first got [`Session::set_timing_gap`] away from the start
+    /// seat [ms] (an engine's opening edge at its checking lift); `None` without a timing gap
+    /// or where it never got that far.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub leave_mark_ms: Option<f64>,
+    /// Command to where the armature first came within the timing gap of the target seat [ms]
+    /// (an engine's closing edge at its checking lift).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arrive_mark_ms: Option<f64>,
 }
 
 /// One run: the measured transition after the warm-up.
@@ -406,6 +415,71 @@ struct Monitor {
     touch: Option<(f64, f64)>,
     max_rebound_m: f64,
     peak_current_a: f64,
+    /// The timing gap [m] and where the path first crossed it leaving `from` and arriving at
+    /// `to` [s].
+    timing_gap_m: Option<f64>,
+    leave_s: Option<f64>,
+    arrive_s: Option<f64>,
+}
+
+/// A point of the armature's path: time [s], position [m], velocity [m/s].
+#[derive(Debug, Clone, Copy)]
+struct PathPoint {
+    t: f64,
+    z: f64,
+    v: f64,
+}
+
+impl PathPoint {
+    fn of(s: &ActuatorState) -> Self {
+        Self {
+            t: s.time_s,
+            z: s.position_m,
+            v: s.velocity_mps,
+        }
+    }
+}
+
+/// Where `g` (of the position) first reaches 0 between `a` and `b` (g(a) < 0 <= g(b)), on
+/// the cubic Hermite interpolant of the two points: the plant's path between two controller
+/// instants is smooth (a seat event splits the interval), and over 50 us the cubic is
+/// within a nanometre of it.
+fn hermite_crossing(a: PathPoint, b: PathPoint, g: impl Fn(f64) -> f64) -> f64 {
+    let h = b.t - a.t;
+    let z = |s: f64| {
+        let (s2, s3) = (s * s, s * s * s);
+        (2.0 * s3 - 3.0 * s2 + 1.0) * a.z
+            + (s3 - 2.0 * s2 + s) * h * a.v
+            + (-2.0 * s3 + 3.0 * s2) * b.z
+            + (s3 - s2) * h * b.v
+    };
+    let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if g(z(mid)) >= 0.0 {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    a.t + hi * h
+}
+
+impl Monitor {
+    /// Looks for the timing-gap crossings on the path segment `a` to `b` (free flight).
+    fn cross(&mut self, z0: f64, a: PathPoint, b: PathPoint) {
+        let Some(gap) = self.timing_gap_m else {
+            return;
+        };
+        let gap_to = |seat: Seat, z: f64| z0 - seat.direction() * z;
+        let (from, to) = (self.from, self.to);
+        if self.leave_s.is_none() && gap_to(from, a.z) < gap && gap_to(from, b.z) >= gap {
+            self.leave_s = Some(hermite_crossing(a, b, |z| gap_to(from, z) - gap));
+        }
+        if self.arrive_s.is_none() && gap_to(to, a.z) > gap && gap_to(to, b.z) <= gap {
+            self.arrive_s = Some(hermite_crossing(a, b, |z| gap - gap_to(to, z)));
+        }
+    }
 }
 
 /// One valve in its world: plant, driver, sensors, controller, and the clock that ties them.
@@ -435,6 +509,8 @@ pub struct Session<'a> {
     seat: Seat,
     /// Late-failure deadlines from the command [s], (opening, closing); `None`: the scenario's.
     deadlines_s: Option<(f64, f64)>,
+    /// Distance from a seat whose crossing the outcomes time [m] (`None`: not timed).
+    timing_gap_m: Option<f64>,
 }
 
 impl<'a> Session<'a> {
@@ -479,6 +555,7 @@ impl<'a> Session<'a> {
             gas_on: false,
             seat: start,
             deadlines_s: None,
+            timing_gap_m: None,
         })
     }
 
@@ -487,6 +564,14 @@ impl<'a> Session<'a> {
     /// late against its own planned flight, which a gas force lengthens).
     pub fn set_deadlines(&mut self, opening_s: f64, closing_s: f64) {
         self.deadlines_s = Some((opening_s, closing_s));
+    }
+
+    /// Times every transition from now on also where the armature is `gap_m` from a seat
+    /// ([`TransitionOutcome::leave_mark_ms`], [`TransitionOutcome::arrive_mark_ms`]): an
+    /// engine times its valve events at a checking lift. Observing only: the integration is
+    /// the same.
+    pub fn set_timing_gap(&mut self, gap_m: Option<f64>) {
+        self.timing_gap_m = gap_m;
     }
 
     /// The late-failure deadline of a transition in `direction`, from the command [s].
@@ -634,6 +719,8 @@ impl<'a> Session<'a> {
                         ..Failures::default()
                     },
                     error_norm_m: self.ctrl.learning().map(|l| l.last_error_norm_m),
+                    leave_mark_ms: None,
+                    arrive_mark_ms: None,
                 };
             }
             self.seat = target.opposite();
@@ -654,6 +741,9 @@ impl<'a> Session<'a> {
             touch: None,
             max_rebound_m: 0.0,
             peak_current_a: 0.0,
+            timing_gap_m: self.timing_gap_m,
+            leave_s: None,
+            arrive_s: None,
         };
         let window_end = command_s + window_s;
         self.advance_until(window_end, Some(&mut monitor), trace.as_deref_mut());
@@ -686,6 +776,8 @@ impl<'a> Session<'a> {
             max_rebound_mm: touched.map(|_| monitor.max_rebound_m * 1e3),
             failures,
             error_norm_m: self.ctrl.learning().map(|l| l.last_error_norm_m),
+            leave_mark_ms: monitor.leave_s.map(|t| (t - command_s) * 1e3),
+            arrive_mark_ms: monitor.arrive_s.map(|t| (t - command_s) * 1e3),
         }
     }
 
@@ -830,10 +922,42 @@ impl<'a> Session<'a> {
                 && self.plant.state.contact == Contact::Free;
             let next = self.next_instant(t_end, fine);
             let input = self.input();
+            let before = PathPoint::of(&self.plant.state);
             let events = self.driver.drive(&mut self.plant, next - now, &input);
             let Some(m) = monitor.as_deref_mut() else {
                 continue;
             };
+            let z0 = self.plant.params.mechanical.half_travel_m;
+            if m.timing_gap_m.is_some() {
+                // The path in pieces between the seat events: each event ends one (at the seat,
+                // with the touch's impact velocity) and starts the next (a departure at rest, a
+                // rebound at its speed).
+                let restitution = self.plant.params.mechanical.restitution;
+                let mut a = before;
+                for e in events.iter() {
+                    let (t, seat, v_in, v_out) = match *e {
+                        SeatEvent::Depart { time_s, seat, .. } => (time_s, seat, 0.0, 0.0),
+                        SeatEvent::Touch {
+                            time_s,
+                            seat,
+                            impact_velocity_mps,
+                            rebound,
+                        } => {
+                            let d = seat.direction();
+                            let out = if rebound {
+                                -d * restitution * impact_velocity_mps
+                            } else {
+                                0.0
+                            };
+                            (time_s, seat, d * impact_velocity_mps, out)
+                        }
+                    };
+                    let z = seat.direction() * z0;
+                    m.cross(z0, a, PathPoint { t, z, v: v_in });
+                    a = PathPoint { t, z, v: v_out };
+                }
+                m.cross(z0, a, PathPoint::of(&self.plant.state));
+            }
             for e in events.iter() {
                 match *e {
                     SeatEvent::Depart { time_s, seat, .. }
@@ -857,7 +981,6 @@ impl<'a> Session<'a> {
             // Over the interval's steps; the positions count from the last touch in it.
             let x = self.plant.take_excursion();
             if m.touch.is_some() {
-                let z0 = self.plant.params.mechanical.half_travel_m;
                 let gap = match m.to {
                     Seat::Upper => z0 - x.min_position_m,
                     Seat::Lower => z0 + x.max_position_m,
@@ -942,4 +1065,26 @@ pub fn run_many(
     options: &RunOptions,
 ) -> Result<Vec<RunResult>, RunError> {
     Testbench::new(scenario, *controller)?.run_many(runs, options)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hermite_crossing_is_exact_on_a_cubic_path() {
+        // z(t) = 1e-3 + 2 t - 3e3 t^2 + 4e6 t^3 over 50 us: a cubic is its own Hermite
+        // interpolant, so the crossing of z = z(30 us) is found to the bisection's resolution.
+        let z = |t: f64| 1e-3 + 2.0 * t - 3e3 * t * t + 4e6 * t * t * t;
+        let v = |t: f64| 2.0 - 6e3 * t + 12e6 * t * t;
+        let point = |t: f64| PathPoint {
+            t,
+            z: z(t),
+            v: v(t),
+        };
+        let (a, b) = (point(0.0), point(50e-6));
+        let level = z(30e-6);
+        let t = hermite_crossing(a, b, |x| x - level);
+        assert!((t - 30e-6).abs() < 1e-15, "{t}");
+    }
 }

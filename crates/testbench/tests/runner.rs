@@ -320,3 +320,49 @@ fn a_session_judges_lateness_by_its_own_deadlines_when_given() {
     assert_eq!(late.contact_velocity_mps, o.contact_velocity_mps);
     assert!(late.failures.late && !late.failures.bounce, "{late:?}");
 }
+
+#[test]
+fn a_session_times_its_transitions_where_they_cross_the_timing_gap() {
+    let s = Scenario::paper();
+    let bench = camless_testbench::Testbench::new(&s, ControllerChoice::Lq).unwrap();
+    let mut session = bench
+        .session(
+            0,
+            camless_testbench::runner::DEFAULT_METHOD,
+            camless_physics::Seat::Upper,
+        )
+        .unwrap();
+    let plain = session.clone().transition(None);
+    assert_eq!((plain.leave_mark_ms, plain.arrive_mark_ms), (None, None));
+    let gap_m = 0.15e-3;
+    session.set_timing_gap(Some(gap_m));
+    let mut trace = camless_testbench::runner::TransitionTrace::default();
+    let o = session.transition(Some(&mut trace));
+    // Observing only: the same flight.
+    assert_eq!(o.contact_velocity_mps, plain.contact_velocity_mps);
+    let (leave_ms, arrive_ms) = (o.leave_mark_ms.unwrap(), o.arrive_mark_ms.unwrap());
+    let depart_ms = o.release_delay_ms.unwrap();
+    let touch_ms = depart_ms + o.transition_ms.unwrap();
+    assert!(
+        depart_ms < leave_ms && leave_ms < arrive_ms && arrive_ms < touch_ms,
+        "{o:?}"
+    );
+    // The true path there, between the trace's instants: an opening leaves the upper seat
+    // (z0 - z = gap) and arrives at the lower one (z0 + z = gap). Linear interpolation over
+    // 50 us errs by the curvature, about a micrometre.
+    let z0 = session.plant_params().mechanical.half_travel_m;
+    let at = |ms: f64| {
+        let t = trace.command_s + ms * 1e-3;
+        let k = trace.samples.partition_point(|p| p.time_s < t);
+        let (a, b) = (trace.samples[k - 1], trace.samples[k]);
+        let w = (t - a.time_s) / (b.time_s - a.time_s);
+        a.position_m + w * (b.position_m - a.position_m)
+    };
+    let leave_gap = z0 - at(leave_ms);
+    let arrive_gap = z0 + at(arrive_ms);
+    assert!((leave_gap - gap_m).abs() < 3e-6, "leaving at {leave_gap} m");
+    assert!(
+        (arrive_gap - gap_m).abs() < 3e-6,
+        "arriving at {arrive_gap} m"
+    );
+}
