@@ -62,7 +62,7 @@ fn a_plan_that_would_creep_lands_harder_and_flies() {
 
 #[test]
 fn the_openings_may_be_planned_softer_than_the_closings() {
-    // An engine times an opening by its departure and a closing by its touch: the plan of the
+    // An engine valve's openings and closings may want different landings: the plan of the
     // openings (towards the lower seat) takes its own contact velocity.
     let mut settings = LqSettings::default();
     settings.plan.contact_velocity_mps = 0.3;

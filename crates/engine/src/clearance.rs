@@ -34,7 +34,8 @@ pub fn piston_drop_mm(geometry: &Geometry, theta_deg: f64) -> f64 {
     r * (1.0 - th.cos()) + l - (l * l - r * r * s * s).sqrt()
 }
 
-/// The lift of a valve over one event: it leaves the closed seat at `open_s`, flies to full lift
+/// The lift of a valve over one event (seat timed; [`EventLift::timed_at_lift`] places it for a
+/// checking lift): it leaves the closed seat at `open_s`, flies to full lift
 /// on a half cosine over `transition_s` (the free flight of the spring-mass armature), rests on
 /// the open seat, leaves it at `close_s - transition_s` and lands on the closed seat at `close_s`.
 /// An event shorter than two transitions (infeasible) is clipped: the lift is the lower of the

@@ -313,10 +313,10 @@ impl<'a> ValveRunner<'a> {
         }
     }
 
-    /// Flies one event: the opening (the valve leaves the closed seat at the open angle) and
-    /// the closing (it lands on it again at the close angle), each commanded from the crank and
-    /// the estimates, which each measured transition updates. `next` is the valve's following
-    /// event, if there is one: its opening bounds the closing's measuring window.
+    /// Flies one event: the opening (the lift rises through the checking lift at the open
+    /// angle) and the closing (it falls through it at the close angle), each commanded from the
+    /// crank and the estimates, which each measured transition updates. `next` is the valve's
+    /// following event, if there is one: its opening bounds the closing's measuring window.
     pub fn fly(&mut self, event: &EventTargets, next: Option<&EventTargets>) -> [EventRecord; 2] {
         self.fly_traced(event, next, None)
     }

@@ -931,8 +931,11 @@ impl<'a> Session<'a> {
             if m.timing_gap_m.is_some() {
                 // The path in pieces between the seat events: each event ends one (at the seat,
                 // with the touch's impact velocity) and starts the next (a departure at rest, a
-                // rebound at its speed).
+                // rebound at its speed). Only after the departure from the start seat, as the
+                // release delay and the transition time: an armature not resting there when
+                // commanded has no edges.
                 let restitution = self.plant.params.mechanical.restitution;
+                let mut departed = m.depart_s.is_some();
                 let mut a = before;
                 for e in events.iter() {
                     let (t, seat, v_in, v_out) = match *e {
@@ -953,10 +956,17 @@ impl<'a> Session<'a> {
                         }
                     };
                     let z = seat.direction() * z0;
-                    m.cross(z0, a, PathPoint { t, z, v: v_in });
+                    if departed {
+                        m.cross(z0, a, PathPoint { t, z, v: v_in });
+                    }
+                    if matches!(*e, SeatEvent::Depart { seat, .. } if seat == m.from) {
+                        departed = true;
+                    }
                     a = PathPoint { t, z, v: v_out };
                 }
-                m.cross(z0, a, PathPoint::of(&self.plant.state));
+                if departed {
+                    m.cross(z0, a, PathPoint::of(&self.plant.state));
+                }
             }
             for e in events.iter() {
                 match *e {
