@@ -189,7 +189,8 @@ pub struct ValveEvent {
     pub depart_deg: f64,
     /// Where the valve first touched its target seat [deg]; [`ValveEvent::HAS_TOUCH`].
     pub touch_deg: f64,
-    /// The edge: `depart_deg` opening, `touch_deg` closing [deg]; [`ValveEvent::HAS_ACTUAL`].
+    /// The edge: where the lift rose (opening) or fell (closing) through the engine's checking
+    /// lift [deg] (wire version 3; the departure or the touch before); [`ValveEvent::HAS_ACTUAL`].
     pub actual_deg: f64,
     /// `actual_deg - target_deg` [crank deg]; [`ValveEvent::HAS_TIMING_ERROR`].
     pub timing_error_deg: f64,

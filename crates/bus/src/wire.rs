@@ -11,7 +11,7 @@ use thiserror::Error;
 /// layout, so a layout change fails a test until the golden values and this constant move
 /// together). A receiver refuses a message of another version with
 /// [`HeaderError::VersionMismatch`] instead of reading fields that mean something else.
-pub const WIRE_VERSION: u32 = 2;
+pub const WIRE_VERSION: u32 = 3;
 
 /// First word of every message: `"CMLB"` in memory (little-endian), so a zeroed or foreign
 /// buffer is told apart from a message of another version.

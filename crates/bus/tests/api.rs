@@ -107,7 +107,7 @@ fn header_check_names_what_is_wrong() {
             message: "ValveCommand"
         }
     );
-    assert!(err.to_string().contains("wire version must be 2"), "{err}");
+    assert!(err.to_string().contains("wire version must be 3"), "{err}");
 
     let mut zero = ok;
     zero.header.magic = 0;

@@ -11,7 +11,7 @@ use camless_bus::{
 
 #[test]
 fn wire_version_and_magic() {
-    assert_eq!(WIRE_VERSION, 2);
+    assert_eq!(WIRE_VERSION, 3);
     assert_eq!(MAGIC.to_le_bytes(), *b"CMLB");
     let tags = [
         (MessageKind::CrankState, 1),
@@ -252,7 +252,7 @@ fn valve_command_golden_bytes() {
     put!(b, ValveCommand, msg.flags);
     let expected = [
         "434d4c42",         // magic "CMLB"
-        "02000000",         // version 2
+        "03000000",         // version 3
         "02000000",         // kind ValveCommand
         "00000000",         // reserved
         "0700000000000000", // seq 7
@@ -292,7 +292,7 @@ fn epoch_ack_golden_bytes() {
     put!(b, EpochAck, msg.reserved);
     let expected = [
         "434d4c42",
-        "02000000",
+        "03000000",
         "04000000", // kind EpochAck
         "00000000",
         "0900000000000000", // seq 9
