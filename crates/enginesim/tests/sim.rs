@@ -163,8 +163,10 @@ fn an_exhaust_opening_is_late_against_its_own_estimate_not_the_bench_deadline() 
 fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // Issue 4's run: the I4 at 1500 rpm, load 0.6, 200 cycles, the paper scenario (seed 1, as
     // docs/sim.md reports it). What holds today is pinned: every transition lands, none fails,
-    // the timing error p99 is within a crank degree. The contact velocity is not yet at the
-    // 0.1 m/s asked (docs/sim.md); its bound only catches a regression.
+    // the timing error p99 is within a crank degree, and each edge (at the checking lift) lies
+    // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
+    // asked (docs/sim.md); its bound, and the timing bound of 0.5 degrees, only catch a
+    // regression (0.283 m/s and 0.263 degrees today; 0.328 and 0.624 timed at the seat).
     let report = simulate(
         &EngineConfig::default(),
         &Scenario::paper(),
@@ -182,9 +184,16 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     assert_eq!(t.landed, t.transitions, "{t:?}");
     assert_eq!(t.failures, 0, "{t:?}");
     let p99 = t.timing_error_p99_deg.expect("timing");
-    assert!(p99 <= 1.0, "timing error p99 {p99} deg");
+    assert!(p99 <= 0.5, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.36, "mean contact velocity {v} m/s");
+    assert!(v < 0.30, "mean contact velocity {v} m/s");
+    for e in &report.events {
+        let (Some(depart), Some(edge), Some(touch)) = (e.depart_deg, e.actual_deg, e.touch_deg)
+        else {
+            panic!("a landed transition without its instants: {e:?}");
+        };
+        assert!(depart < edge && edge < touch, "{e:?}");
+    }
     assert!(
         report.valves.iter().all(|v| v.closed_at_end),
         "{:?}",
