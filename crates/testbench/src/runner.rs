@@ -438,6 +438,30 @@ impl PathPoint {
             v: s.velocity_mps,
         }
     }
+
+    /// The path at a seat event, arriving and leaving: a departure at rest both ways, a touch
+    /// at its impact velocity, then at rest or rebounding at `restitution` times it.
+    fn at_event(e: &SeatEvent, z0: f64, restitution: f64) -> (Self, Self) {
+        let (t, seat, v_in, v_out) = match *e {
+            SeatEvent::Depart { time_s, seat, .. } => (time_s, seat, 0.0, 0.0),
+            SeatEvent::Touch {
+                time_s,
+                seat,
+                impact_velocity_mps,
+                rebound,
+            } => {
+                let d = seat.direction();
+                let out = if rebound {
+                    -d * restitution * impact_velocity_mps
+                } else {
+                    0.0
+                };
+                (time_s, seat, d * impact_velocity_mps, out)
+            }
+        };
+        let z = seat.direction() * z0;
+        (Self { t, z, v: v_in }, Self { t, z, v: v_out })
+    }
 }
 
 /// Where `g` (of the position) first reaches 0 between `a` and `b` (g(a) < 0 <= g(b)), on
@@ -928,47 +952,18 @@ impl<'a> Session<'a> {
                 continue;
             };
             let z0 = self.plant.params.mechanical.half_travel_m;
-            if m.timing_gap_m.is_some() {
-                // The path in pieces between the seat events: each event ends one (at the seat,
-                // with the touch's impact velocity) and starts the next (a departure at rest, a
-                // rebound at its speed). Only after the departure from the start seat, as the
-                // release delay and the transition time: an armature not resting there when
-                // commanded has no edges.
-                let restitution = self.plant.params.mechanical.restitution;
-                let mut departed = m.depart_s.is_some();
-                let mut a = before;
-                for e in events.iter() {
-                    let (t, seat, v_in, v_out) = match *e {
-                        SeatEvent::Depart { time_s, seat, .. } => (time_s, seat, 0.0, 0.0),
-                        SeatEvent::Touch {
-                            time_s,
-                            seat,
-                            impact_velocity_mps,
-                            rebound,
-                        } => {
-                            let d = seat.direction();
-                            let out = if rebound {
-                                -d * restitution * impact_velocity_mps
-                            } else {
-                                0.0
-                            };
-                            (time_s, seat, d * impact_velocity_mps, out)
-                        }
-                    };
-                    let z = seat.direction() * z0;
-                    if departed {
-                        m.cross(z0, a, PathPoint { t, z, v: v_in });
-                    }
-                    if matches!(*e, SeatEvent::Depart { seat, .. } if seat == m.from) {
-                        departed = true;
-                    }
-                    a = PathPoint { t, z, v: v_out };
-                }
-                if departed {
-                    m.cross(z0, a, PathPoint::of(&self.plant.state));
-                }
-            }
+            let restitution = self.plant.params.mechanical.restitution;
+            // The path in pieces between the seat events, for the timing gap's crossings: each
+            // event ends one piece and starts the next. Only after the departure from the start
+            // seat, as the release delay and the transition time: an armature not resting
+            // there when commanded has no edges.
+            let mut a = before;
             for e in events.iter() {
+                let (at_seat, after) = PathPoint::at_event(e, z0, restitution);
+                if m.depart_s.is_some() {
+                    m.cross(z0, a, at_seat);
+                }
+                a = after;
                 match *e {
                     SeatEvent::Depart { time_s, seat, .. }
                         if seat == m.from && m.depart_s.is_none() =>
@@ -987,6 +982,9 @@ impl<'a> Session<'a> {
                     }
                     _ => {}
                 }
+            }
+            if m.depart_s.is_some() {
+                m.cross(z0, a, PathPoint::of(&self.plant.state));
             }
             // Over the interval's steps; the positions count from the last touch in it.
             let x = self.plant.take_excursion();
