@@ -7,7 +7,7 @@ use camless_engine::clearance::reach_window_deg;
 use camless_engine::gas::{evo_pressure_bar, volume_over_displacement};
 use camless_engine::{
     check_event, deg_to_s, max_feasible_rpm, Blowdown, CyclePlan, Degrade, EngineConfig,
-    EventAction, OperatingPoint, ScheduleError, Scheduler, ValveKind, ValveTiming,
+    EventAction, EventLift, OperatingPoint, ScheduleError, Scheduler, ValveKind, ValveTiming,
 };
 
 fn main() -> Result<(), ScheduleError> {
@@ -95,6 +95,18 @@ fn main() -> Result<(), ScheduleError> {
         "\nclearance: piston within full lift of TDC for +-{:.1} deg; closest gap [mm] (min allowed {})",
         reach_window_deg(&cfg),
         cfg.valves.min_clearance_mm
+    );
+    let flank = EventLift::from_angles(
+        0.0,
+        720.0,
+        1500.0,
+        timing.transition_s,
+        cfg.valves.full_lift_mm,
+    );
+    println!(
+        "  the lift flanks cross the {} mm checking lift {:.3} ms off the seat: the valve leaves it that long before the open angle and lands that long after the close angle",
+        t.checking_lift_mm,
+        flank.time_to_lift_s(t.checking_lift_mm) * 1e3
     );
     let speeds = [800.0, 1000.0, 1200.0, 1500.0, 2000.0, 3000.0, 6000.0];
     let base = format!(

@@ -196,14 +196,8 @@ pub struct ValveRunner<'a> {
     name: String,
     gas_at_open_n: f64,
     window_s: f64,
-    open_release_s: f64,
-    open_transition_s: f64,
-    close_release_s: f64,
-    close_transition_s: f64,
-    /// Command to the opening's edge (the lift rising through the checking lift) [s].
-    open_edge_s: f64,
-    /// Command to the closing's edge (the lift falling through the checking lift) [s].
-    close_edge_s: f64,
+    opening: Estimates,
+    closing: Estimates,
     /// The loop of the last transition, recorded when tracing is on.
     trace: Option<TransitionTrace>,
 }
@@ -230,29 +224,30 @@ impl<'a> ValveRunner<'a> {
         session.set_timing_gap(Some(checking_lift_m));
         let z0 = session.plant_params().mechanical.half_travel_m;
         let d = ValveTiming::default();
-        let default = (
-            d.release_delay_s,
-            d.transition_s,
-            d.release_delay_s,
+        // Both edges are the checking lift off the closed (upper) seat: in a plan's travel
+        // frame (from -z0 to the target at +z0) the opening's leaves its start, the closing's
+        // reaches its target.
+        let planned = |to: Seat, edge_m: f64, default_edge_s: f64| {
+            let r = session.controller().planned_reference(to);
+            r.map_or(
+                Estimates {
+                    release_s: d.release_delay_s,
+                    transition_s: d.transition_s,
+                    edge_s: default_edge_s,
+                },
+                |r| Estimates {
+                    release_s: r.release_delay_s,
+                    transition_s: r.transition_s,
+                    edge_s: r.time_at_position(edge_m),
+                },
+            )
+        };
+        let opening = planned(Seat::Lower, -z0 + checking_lift_m, d.release_delay_s);
+        let closing = planned(
+            Seat::Upper,
+            z0 - checking_lift_m,
             d.release_delay_s + d.transition_s,
         );
-        // (release delay, transition, leaving the start seat's mark, reaching the target's),
-        // from the command.
-        let planned = |to: Seat| {
-            session
-                .controller()
-                .planned_reference(to)
-                .map_or(default, |r| {
-                    (
-                        r.release_delay_s,
-                        r.transition_s,
-                        r.time_at_position(-z0 + checking_lift_m),
-                        r.time_at_position(z0 - checking_lift_m),
-                    )
-                })
-        };
-        let (open_release_s, open_transition_s, open_edge_s, _) = planned(Seat::Lower);
-        let (close_release_s, close_transition_s, _, close_edge_s) = planned(Seat::Upper);
         Ok(Self {
             session,
             crank,
@@ -260,12 +255,8 @@ impl<'a> ValveRunner<'a> {
             name: name.to_string(),
             gas_at_open_n,
             window_s,
-            open_release_s,
-            open_transition_s,
-            close_release_s,
-            close_transition_s,
-            open_edge_s,
-            close_edge_s,
+            opening,
+            closing,
             trace: None,
         })
     }
@@ -304,12 +295,12 @@ impl<'a> ValveRunner<'a> {
     /// The running estimates now [ms].
     pub fn learned(&self) -> LearnedTiming {
         LearnedTiming {
-            open_release_delay_ms: self.open_release_s * 1e3,
-            open_transition_ms: self.open_transition_s * 1e3,
-            close_release_delay_ms: self.close_release_s * 1e3,
-            close_transition_ms: self.close_transition_s * 1e3,
-            open_edge_ms: self.open_edge_s * 1e3,
-            close_edge_ms: self.close_edge_s * 1e3,
+            open_release_delay_ms: self.opening.release_s * 1e3,
+            open_transition_ms: self.opening.transition_s * 1e3,
+            close_release_delay_ms: self.closing.release_s * 1e3,
+            close_transition_ms: self.closing.transition_s * 1e3,
+            open_edge_ms: self.opening.edge_s * 1e3,
+            close_edge_ms: self.closing.edge_s * 1e3,
         }
     }
 
@@ -343,12 +334,12 @@ impl<'a> ValveRunner<'a> {
 
     /// When the opening of `event` is commanded, from the estimates now [s].
     pub fn open_command_s(&self, event: &EventTargets) -> f64 {
-        self.crank.time_at(event.open_deg) - self.open_edge_s - self.half_sample_s()
+        self.crank.time_at(event.open_deg) - self.opening.edge_s - self.half_sample_s()
     }
 
     /// When the closing of `event` is commanded, from the estimates now [s].
     pub fn close_command_s(&self, event: &EventTargets) -> f64 {
-        self.crank.time_at(event.close_deg) - self.close_edge_s - self.half_sample_s()
+        self.crank.time_at(event.close_deg) - self.closing.edge_s - self.half_sample_s()
     }
 
     /// The opening of `event` alone (the first half of [`ValveRunner::fly`]).
@@ -371,8 +362,7 @@ impl<'a> ValveRunner<'a> {
         let t_close = self.close_command_s(event);
         let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
         let o = self.transition(Seat::Lower, t_open, w, trace);
-        learn(&mut self.open_release_s, &mut self.open_transition_s, &o);
-        learn_edge(&mut self.open_edge_s, o.leave_mark_ms, &o);
+        self.opening.learn(&o, o.leave_mark_ms);
         self.record(event, EventKind::Open, &o, self.gas_at_open_n)
     }
 
@@ -389,8 +379,7 @@ impl<'a> ValveRunner<'a> {
                 .max(MIN_WINDOW_S)
         });
         let o = self.transition(Seat::Upper, t_close, w, trace);
-        learn(&mut self.close_release_s, &mut self.close_transition_s, &o);
-        learn_edge(&mut self.close_edge_s, o.arrive_mark_ms, &o);
+        self.closing.learn(&o, o.arrive_mark_ms);
         self.record(event, EventKind::Close, &o, 0.0)
     }
 
@@ -418,8 +407,8 @@ impl<'a> ValveRunner<'a> {
         // timed by), not the bench's fixed deadline: an exhaust opening against the blowdown
         // takes longer, and is on time all the same.
         self.session.set_deadlines(
-            self.open_release_s + self.open_transition_s + LATE_MARGIN_S,
-            self.close_release_s + self.close_transition_s + LATE_MARGIN_S,
+            self.opening.release_s + self.opening.transition_s + LATE_MARGIN_S,
+            self.closing.release_s + self.closing.transition_s + LATE_MARGIN_S,
         );
         let o = self
             .session
@@ -478,15 +467,6 @@ impl<'a> ValveRunner<'a> {
     }
 }
 
-/// Updates an edge's estimate (command to the checking lift) from a transition whose valve
-/// was held when commanded: a departure that reached the lift, or a flight that reached it
-/// on the way in (an edge is where the gas flow stops or starts, whatever the landing did).
-fn learn_edge(edge_s: &mut f64, mark_ms: Option<f64>, o: &TransitionOutcome) {
-    if !o.failures.not_held {
-        update(edge_s, mark_ms.map(|x| x * 1e-3));
-    }
-}
-
 /// Running estimate: `old + gain (new - old)`.
 fn update(old: &mut f64, new: Option<f64>) {
     if let Some(x) = new {
@@ -494,17 +474,30 @@ fn update(old: &mut f64, new: Option<f64>) {
     }
 }
 
-/// Updates a direction's running estimates from one transition: the release delay whenever the
-/// valve was held and left its seat (a departure is measured whether the catch works or not),
-/// the transition time from a transition that landed and held (late or not).
-fn learn(release_s: &mut f64, transition_s: &mut f64, o: &TransitionOutcome) {
-    if !o.failures.not_held {
-        update(release_s, o.release_delay_ms.map(|x| x * 1e-3));
-    }
-    // A late flight still landed and held: its time is what the valve does now (lateness is
-    // judged against this estimate, so leaving it out would freeze a wrong one).
-    let f = &o.failures;
-    if !(f.not_held || f.no_catch || f.bounce) {
-        update(transition_s, o.transition_ms.map(|x| x * 1e-3));
+/// One direction's running estimates, from the command [s].
+#[derive(Debug, Clone, Copy)]
+struct Estimates {
+    release_s: f64,
+    transition_s: f64,
+    /// To the edge (the lift through the checking lift), what the command is timed by.
+    edge_s: f64,
+}
+
+impl Estimates {
+    /// Updates them from one transition whose edge came `edge_ms` after its command: the
+    /// release delay and the edge whenever the valve was held when commanded (a departure, and
+    /// the lift through the checking lift, are measured whether the catch works or not), the
+    /// transition time from a transition that landed and held (late or not).
+    fn learn(&mut self, o: &TransitionOutcome, edge_ms: Option<f64>) {
+        let f = &o.failures;
+        if !f.not_held {
+            update(&mut self.release_s, o.release_delay_ms.map(|x| x * 1e-3));
+            update(&mut self.edge_s, edge_ms.map(|x| x * 1e-3));
+        }
+        // A late flight still landed and held: its time is what the valve does now (lateness
+        // is judged against this estimate, so leaving it out would freeze a wrong one).
+        if !(f.not_held || f.no_catch || f.bounce) {
+            update(&mut self.transition_s, o.transition_ms.map(|x| x * 1e-3));
+        }
     }
 }
