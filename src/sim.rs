@@ -761,6 +761,7 @@ fn first_infeasible(reports: &[SimReport], kind: Option<ValveKind>) -> Option<f6
 fn degrade_name(rule: Degrade) -> &'static str {
     match rule {
         Degrade::HoldTdcEdge => "hold_tdc_edge",
+        Degrade::HoldBdcEdge => "hold_bdc_edge",
         Degrade::Centred => "centred",
         Degrade::Skip => "skip",
     }
@@ -774,6 +775,12 @@ fn degrade_meaning(rule: Degrade, kind: ValveKind) -> &'static str {
         }
         (Degrade::HoldTdcEdge, ValveKind::Exhaust) => {
             "shortest feasible event, EVC kept, EVO moved earlier"
+        }
+        (Degrade::HoldBdcEdge, ValveKind::Intake) => {
+            "shortest feasible event, IVC kept, IVO moved earlier"
+        }
+        (Degrade::HoldBdcEdge, ValveKind::Exhaust) => {
+            "shortest feasible event, EVO kept, EVC moved later"
         }
         (Degrade::Centred, _) => "shortest feasible event around the middle of the requested one",
         (Degrade::Skip, _) => "nothing flown, the cylinder closed for the cycle",
@@ -907,9 +914,11 @@ fn run_sweep(
     let dwell_s = config.strategy.min_dwell_ms * 1e-3;
     writeln!(
         out,
-        "scheduler: an event shorter than 2 T + r + dwell = {:.2} ms at the speed is infeasible (T {:.2} ms, r {:.2} ms, dwell {:.2} ms); the engine's degradation rule:",
-        timing.min_event_s(dwell_s) * 1e3,
+        "scheduler: an event shorter than its opening + T + r + dwell at the speed is infeasible, {:.2} ms intake and {:.2} ms exhaust (T {:.2} ms and an intake opening the same, an exhaust opening {:.2} ms against the blowdown, r {:.2} ms, dwell {:.2} ms); the engine's degradation rule:",
+        timing.min_event_s(ValveKind::Intake, dwell_s) * 1e3,
+        timing.min_event_s(ValveKind::Exhaust, dwell_s) * 1e3,
         timing.transition_s * 1e3,
+        timing.exhaust_opening_s * 1e3,
         timing.release_delay_s * 1e3,
         dwell_s * 1e3
     )?;

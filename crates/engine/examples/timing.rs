@@ -14,7 +14,8 @@ fn main() -> Result<(), ScheduleError> {
     let cfg = EngineConfig::default();
     let timing = ValveTiming::default();
     let dwell_s = cfg.strategy.min_dwell_ms * 1e-3;
-    let min_s = timing.min_event_s(dwell_s);
+    let min_s = timing.min_event_s(ValveKind::Intake, dwell_s);
+    let min_ex_s = timing.min_event_s(ValveKind::Exhaust, dwell_s);
     let order: Vec<String> = cfg.firing_order.iter().map(u32::to_string).collect();
     println!(
         "{}: {} cylinders, firing order {}, {} valves",
@@ -28,18 +29,21 @@ fn main() -> Result<(), ScheduleError> {
         .collect();
     println!("firing TDC [engine crank deg]: {}", phases.join(", "));
     println!(
-        "valve timing: transition {:.2} ms, release delay {:.2} ms, min dwell {:.2} ms: shortest event {:.2} ms",
+        "valve timing: transition {:.2} ms, exhaust opening against the blowdown {:.2} ms, release delay {:.2} ms, min dwell {:.2} ms: shortest event {:.2} ms intake, {:.2} ms exhaust",
         timing.transition_s * 1e3,
+        timing.exhaust_opening_s * 1e3,
         timing.release_delay_s * 1e3,
         cfg.strategy.min_dwell_ms,
-        min_s * 1e3
+        min_s * 1e3,
+        min_ex_s * 1e3
     );
     for rpm in [800.0, 1500.0, 6000.0] {
         println!(
-            "at {rpm} rpm: one crank degree {:.1} us, one transition {:.1} deg, shortest event {:.1} deg",
+            "at {rpm} rpm: one crank degree {:.1} us, one transition {:.1} deg, shortest event {:.1} deg intake, {:.1} deg exhaust",
             deg_to_s(1.0, rpm) * 1e6,
             timing.transition_s / deg_to_s(1.0, rpm),
-            min_s / deg_to_s(1.0, rpm)
+            min_s / deg_to_s(1.0, rpm),
+            min_ex_s / deg_to_s(1.0, rpm)
         );
     }
 
@@ -50,7 +54,7 @@ fn main() -> Result<(), ScheduleError> {
     println!("\nbase events (cylinder deg): exhaust {}..{} ({ex} deg), intake {}..{} ({full} deg) at full load", t.evo_deg, t.evc_deg, t.ivo_deg, t.ivc_deg);
     println!(
         "feasible up to: exhaust {:.0} rpm, intake at full load {:.0} rpm, intake at the low-load IVC {} ({low} deg) {:.0} rpm",
-        max_feasible_rpm(ex, min_s),
+        max_feasible_rpm(ex, min_ex_s),
         max_feasible_rpm(full, min_s),
         cfg.strategy.early_ivc.ivc_at_low_load_deg,
         max_feasible_rpm(low, min_s)
@@ -140,7 +144,12 @@ fn main() -> Result<(), ScheduleError> {
     }
 
     println!("\ndegradation rules at 6000 rpm, one rule for both kinds (cylinder deg; gap = closest valve-piston approach):");
-    for rule in [Degrade::HoldTdcEdge, Degrade::Centred, Degrade::Skip] {
+    for rule in [
+        Degrade::HoldTdcEdge,
+        Degrade::HoldBdcEdge,
+        Degrade::Centred,
+        Degrade::Skip,
+    ] {
         let mut c = cfg.clone();
         c.strategy.infeasible = camless_engine::Infeasible {
             intake: rule,

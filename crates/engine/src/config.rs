@@ -173,6 +173,11 @@ pub enum Degrade {
     /// an intake event, EVC of an exhaust event) and moving the other edge towards BDC (IVC later,
     /// EVO earlier). Degradation then never brings a valve nearer the piston.
     HoldTdcEdge,
+    /// Fly the shortest feasible event instead, keeping the edge at BDC (IVC of an intake event,
+    /// EVO of an exhaust event) and moving the other edge (IVO earlier, EVC later). An exhaust
+    /// valve then opens against the cylinder pressure it was planned for, not against the
+    /// higher pressure of an earlier angle.
+    HoldBdcEdge,
     /// Fly the shortest feasible event instead, centred on the requested one (the valve opens
     /// earlier and closes later by the same angle).
     Centred,

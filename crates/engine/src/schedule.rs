@@ -22,28 +22,41 @@ use crate::gas::Blowdown;
 /// What the valve side has learned about its actuator: the scheduler plans with it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ValveTiming {
-    /// One transition, seat to seat [s].
+    /// One transition, seat to seat [s]: every closing, and an intake opening.
     pub transition_s: f64,
     /// From the release command to the valve leaving its seat [s].
     pub release_delay_s: f64,
+    /// An exhaust opening against the blowdown, from leaving the closed seat until it rests on
+    /// the open one [s]. The gas takes energy from the first half of the flight, so the
+    /// armature arrives late and hard, and bounces before it rests: longer than
+    /// `transition_s` (docs/engine.md, "Feasibility").
+    pub exhaust_opening_s: f64,
 }
 
 impl Default for ValveTiming {
-    /// 3.6 ms transitions, 0.2 ms release delay.
+    /// 3.6 ms transitions, 0.2 ms release delay, 5.5 ms exhaust openings.
     fn default() -> Self {
         Self {
             transition_s: 3.6e-3,
             release_delay_s: 0.2e-3,
+            exhaust_opening_s: 5.5e-3,
         }
     }
 }
 
 impl ValveTiming {
-    /// Transition in 0.5..=20 ms, release delay in 0..=5 ms.
+    /// Transitions and exhaust openings in 0.5..=20 ms, release delay in 0..=5 ms.
     pub fn validate(&self) -> Result<(), ScheduleError> {
         check(
             "valve_timing.transition_s",
             self.transition_s,
+            0.5e-3,
+            20e-3,
+            "in 0.0005..=0.02 s",
+        )?;
+        check(
+            "valve_timing.exhaust_opening_s",
+            self.exhaust_opening_s,
             0.5e-3,
             20e-3,
             "in 0.0005..=0.02 s",
@@ -57,10 +70,61 @@ impl ValveTiming {
         )
     }
 
-    /// The shortest event that can be flown: two transitions, one release delay and the dwell [s].
-    pub fn min_event_s(&self, min_dwell_s: f64) -> f64 {
-        2.0 * self.transition_s + self.release_delay_s + min_dwell_s
+    /// The opening of a `kind` valve, from leaving the closed seat to resting on the open one [s].
+    pub fn opening_s(&self, kind: ValveKind) -> f64 {
+        match kind {
+            ValveKind::Intake => self.transition_s,
+            ValveKind::Exhaust => self.exhaust_opening_s,
+        }
     }
+
+    /// The shortest event a `kind` valve can fly: its opening, one closing, one release delay
+    /// and the dwell [s].
+    pub fn min_event_s(&self, kind: ValveKind, min_dwell_s: f64) -> f64 {
+        self.opening_s(kind) + self.transition_s + self.release_delay_s + min_dwell_s
+    }
+}
+
+/// Bisection steps of [`bdc_edge_placement`]: the shift is found to 2^-24 of its range.
+const BDC_EDGE_BISECTIONS: usize = 24;
+
+/// The `hold_bdc_edge` placement of an infeasible event of `needed` crank degrees requested as
+/// `open..close` (cylinder degrees): the BDC edge kept (EVO of an exhaust, IVC of an intake) and
+/// the event extended across the gas-exchange TDC, unless the valve would then meet the piston;
+/// then moved towards the TDC-edge placement by the least angle that clears it. At the far
+/// end the TDC edge is the requested one, which the base timing's clearance check passed.
+fn bdc_edge_placement(
+    cfg: &EngineConfig,
+    kind: ValveKind,
+    open: f64,
+    close: f64,
+    needed: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+) -> (f64, f64) {
+    let extension = (needed - (close - open)).max(0.0);
+    // Shift 0: the BDC edge kept; shift = extension: the TDC edge kept.
+    let place = |shift: f64| match kind {
+        ValveKind::Exhaust => (open - shift, open - shift + needed),
+        ValveKind::Intake => (close + shift - needed, close + shift),
+    };
+    let clear = |shift: f64| {
+        let (o, c) = place(shift);
+        !check_event(cfg, o, c, rpm, timing.transition_s).interferes
+    };
+    if clear(0.0) {
+        return place(0.0);
+    }
+    let (mut lo, mut hi) = (0.0, extension);
+    for _ in 0..BDC_EDGE_BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        if clear(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    place(hi)
 }
 
 /// Speed above which an event of `duration_deg` crank degrees is shorter than `min_event_s` [rpm].
@@ -465,7 +529,6 @@ impl Scheduler {
             .collect();
         let timing = self.timing;
         let dwell_s = cfg.strategy.min_dwell_ms * 1e-3;
-        let min_s = timing.min_event_s(dwell_s);
         let cycle_s = deg_to_s(CYCLE_DEG, op.rpm);
         let issue_deg = self.issue_deg(cycle);
         let release_deg = s_to_deg(timing.release_delay_s, op.rpm);
@@ -497,6 +560,7 @@ impl Scheduler {
             let mut resolved = [(0.0, 0.0, EventAction::AsRequested); 2];
             let mut infeasible = [None; 2];
             for (j, r) in requests.iter().enumerate() {
+                let min_s = timing.min_event_s(r.kind, dwell_s);
                 let requested_s = deg_to_s(r.close - r.open, op.rpm);
                 let (open, close, action) = if requested_s >= min_s {
                     (r.open, r.close, EventAction::AsRequested)
@@ -506,6 +570,9 @@ impl Scheduler {
                         (Degrade::Centred, _) => {
                             let mid = 0.5 * (r.open + r.close);
                             (mid - 0.5 * needed, mid + 0.5 * needed)
+                        }
+                        (Degrade::HoldBdcEdge, kind) => {
+                            bdc_edge_placement(cfg, kind, r.open, r.close, needed, op.rpm, &timing)
                         }
                         (_, ValveKind::Intake) => (r.open, r.open + needed),
                         (_, ValveKind::Exhaust) => (r.close - needed, r.close),
@@ -519,12 +586,14 @@ impl Scheduler {
                     (_, false, _) => Some(Resolution::NoRoom),
                     (EventAction::AsRequested, true, _) => None,
                     (EventAction::Degraded, true, Degrade::Skip) => Some(Resolution::Skipped),
-                    (EventAction::Degraded, true, Degrade::Centred | Degrade::HoldTdcEdge) => {
-                        Some(Resolution::Degraded {
-                            open_deg: tdc_deg + open,
-                            close_deg: tdc_deg + close,
-                        })
-                    }
+                    (
+                        EventAction::Degraded,
+                        true,
+                        Degrade::Centred | Degrade::HoldTdcEdge | Degrade::HoldBdcEdge,
+                    ) => Some(Resolution::Degraded {
+                        open_deg: tdc_deg + open,
+                        close_deg: tdc_deg + close,
+                    }),
                 };
                 if matches!(resolution, Some(Resolution::Skipped | Resolution::NoRoom)) {
                     skipped[c] = true;
@@ -549,7 +618,7 @@ impl Scheduler {
                         valve: *id,
                         rpm: op.rpm,
                         requested_ms: requested_s * 1e3,
-                        min_ms: min_s * 1e3,
+                        min_ms: timing.min_event_s(r.kind, dwell_s) * 1e3,
                         resolution,
                     });
                 }

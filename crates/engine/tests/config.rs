@@ -188,7 +188,8 @@ fn unknown_and_missing_fields_and_bad_enums_are_rejected() {
     assert_ne!(older, DEFAULT_I4_TOML);
     let c = EngineConfig::from_toml_str(&older).unwrap();
     assert_eq!(c.timing.checking_lift_mm, DEFAULT_CHECKING_LIFT_MM);
-    let rule = DEFAULT_I4_TOML.replace("exhaust = \"centred\"", "exhaust = \"centered\"");
+    let rule = DEFAULT_I4_TOML.replace("exhaust = \"hold_bdc_edge\"", "exhaust = \"centered\"");
+    assert_ne!(rule, DEFAULT_I4_TOML);
     let err = EngineConfig::from_toml_str(&rule).unwrap_err();
     assert!(err.to_string().contains("centered"), "{err}");
     let err = EngineConfig::from_toml_str("name = \"x\"").unwrap_err();

@@ -3,8 +3,9 @@
 #![allow(clippy::unwrap_used)]
 
 use camless_engine::{
-    deg_to_s, max_feasible_rpm, Crank, Degrade, Diagnostic, EngineConfig, EventAction, Infeasible,
-    OperatingPoint, Resolution, ScheduleError, Scheduler, ValveKind, ValveTiming,
+    check_event, deg_to_s, max_feasible_rpm, Crank, Degrade, Diagnostic, EngineConfig, EventAction,
+    Infeasible, OperatingPoint, Resolution, ScheduleError, Scheduler, ValveCommand, ValveKind,
+    ValveTiming,
 };
 
 fn scheduler(config: EngineConfig) -> Scheduler {
@@ -113,24 +114,34 @@ fn deactivated_cylinders_produce_no_events() {
 fn at_6000_rpm_events_are_infeasible_counted_and_degraded_as_documented() {
     let c = EngineConfig::default();
     let timing = ValveTiming::default();
-    let min_s = timing.min_event_s(c.strategy.min_dwell_ms * 1e-3);
-    assert!((min_s - 7.9e-3).abs() < 1e-15, "2 x 3.6 + 0.2 + 0.5 ms");
+    let dwell_s = c.strategy.min_dwell_ms * 1e-3;
+    let min_s = |kind| timing.min_event_s(kind, dwell_s);
+    assert!(
+        (min_s(ValveKind::Intake) - 7.9e-3).abs() < 1e-15,
+        "2 x 3.6 + 0.2 + 0.5 ms"
+    );
+    assert!(
+        (min_s(ValveKind::Exhaust) - 9.8e-3).abs() < 1e-15,
+        "5.5 + 3.6 + 0.2 + 0.5 ms"
+    );
     let mut s = scheduler(c.clone());
     for cycle in 0..10 {
         let plan = s.plan_cycle(cycle, at(6000.0, 1.0)).unwrap();
         assert_eq!(plan.commands.len(), 16, "degraded, not dropped");
         for cmd in &plan.commands {
             assert_eq!(cmd.action, EventAction::Degraded, "{}", cmd.valve);
-            // The shortest feasible event: 7.9 ms = 284.4 deg at 6000 rpm.
-            assert!((deg_to_s(cmd.duration_deg(), 6000.0) - min_s).abs() < 1e-12);
+            // The shortest feasible event: 7.9 ms = 284.4 deg (intake), 9.8 ms = 352.8 deg
+            // (exhaust) at 6000 rpm.
+            let needed = min_s(cmd.valve.kind);
+            assert!((deg_to_s(cmd.duration_deg(), 6000.0) - needed).abs() < 1e-12);
             let (open, close) = (cmd.open_deg - cmd.tdc_deg, cmd.close_deg - cmd.tdc_deg);
             match cmd.valve.kind {
                 // hold_tdc_edge: IVO kept, IVC as early as feasible.
                 ValveKind::Intake => assert!((open - c.timing.ivo_deg).abs() < 1e-9),
-                // centred on the requested event.
+                // hold_bdc_edge: extended across TDC as far as the piston allows, so between
+                // the EVO-kept and the EVC-kept placements.
                 ValveKind::Exhaust => {
-                    let mid = 0.5 * (c.timing.evo_deg + c.timing.evc_deg);
-                    assert!((0.5 * (open + close) - mid).abs() < 1e-9);
+                    assert!(open <= c.timing.evo_deg + 1e-9 && close >= c.timing.evc_deg - 1e-9);
                 }
             }
             assert!(!cmd.clearance.interferes, "{}", cmd.valve);
@@ -217,7 +228,8 @@ fn the_feasibility_limit_matches_the_anchor() {
     // The same rule in the scheduler: feasible just below the limit of the I4's full-load
     // intake event, infeasible just above.
     let c = EngineConfig::default();
-    let min_s = ValveTiming::default().min_event_s(c.strategy.min_dwell_ms * 1e-3);
+    let min_s =
+        ValveTiming::default().min_event_s(ValveKind::Intake, c.strategy.min_dwell_ms * 1e-3);
     let limit = max_feasible_rpm(c.timing.ivc_deg - c.timing.ivo_deg, min_s);
     let s = scheduler(c);
     let intake_ok = |rpm: f64| {
@@ -237,6 +249,7 @@ fn faster_learned_transitions_make_6000_rpm_feasible() {
     s.set_valve_timing(ValveTiming {
         transition_s: 2.0e-3,
         release_delay_s: 0.2e-3,
+        exhaust_opening_s: 2.0e-3,
     })
     .unwrap();
     let plan = s.plan(0, at(6000.0, 1.0)).unwrap();
@@ -245,6 +258,7 @@ fn faster_learned_transitions_make_6000_rpm_feasible() {
         .set_valve_timing(ValveTiming {
             transition_s: 0.0,
             release_delay_s: 0.2e-3,
+            exhaust_opening_s: 5.5e-3,
         })
         .unwrap_err();
     assert!(
@@ -324,6 +338,69 @@ fn hold_tdc_edge_never_adds_a_clearance_flag_where_centred_does() {
         held.diagnostics()
     );
     assert!(held.diagnostics().total.degraded > 0);
+}
+
+#[test]
+fn an_exhaust_event_is_judged_by_its_own_slower_opening() {
+    // At 4000 rpm the 218 deg exhaust event lasts 9.08 ms: long enough for two 3.6 ms
+    // transitions (7.9 ms), not for an opening against the blowdown (9.8 ms). The full-load
+    // intake event (213 deg, 8.88 ms) is feasible.
+    let c = EngineConfig::default();
+    let plan = scheduler(c.clone()).plan(0, at(4000.0, 1.0)).unwrap();
+    for cmd in &plan.commands {
+        let expected = match cmd.valve.kind {
+            ValveKind::Intake => EventAction::AsRequested,
+            ValveKind::Exhaust => EventAction::Degraded,
+        };
+        assert_eq!(cmd.action, expected, "{}", cmd.valve);
+    }
+    let limit = max_feasible_rpm(
+        c.timing.evc_deg - c.timing.evo_deg,
+        ValveTiming::default().min_event_s(ValveKind::Exhaust, c.strategy.min_dwell_ms * 1e-3),
+    );
+    assert!((3700.0..3710.0).contains(&limit), "{limit}");
+}
+
+#[test]
+fn hold_bdc_edge_keeps_evo_where_the_piston_allows_and_moves_it_least_where_not() {
+    let c = EngineConfig::default();
+    let s = scheduler(c.clone());
+    let exhaust = |rpm: f64| -> Vec<ValveCommand> {
+        s.plan(0, at(rpm, 0.6))
+            .unwrap()
+            .commands
+            .into_iter()
+            .filter(|x| x.valve.kind == ValveKind::Exhaust)
+            .collect()
+    };
+    // 4500 rpm: EVC moves 48 deg past the requested 358 deg, still clear of the piston.
+    for cmd in exhaust(4500.0) {
+        assert_eq!(cmd.action, EventAction::Degraded);
+        assert!((cmd.open_deg - cmd.tdc_deg - c.timing.evo_deg).abs() < 1e-9);
+        assert!(!cmd.clearance.interferes);
+    }
+    let t = ValveTiming::default().transition_s;
+    // 6000 rpm: EVO kept would hold the valve open into the piston at TDC; the event moves
+    // earlier until it clears, by less than the centred rule moves its EVO.
+    for cmd in exhaust(6000.0) {
+        let open = cmd.open_deg - cmd.tdc_deg;
+        let (o, cl) = (open, open + cmd.duration_deg());
+        assert!(
+            check_event(
+                &c,
+                c.timing.evo_deg,
+                c.timing.evo_deg + cmd.duration_deg(),
+                6000.0,
+                t
+            )
+            .interferes
+        );
+        assert!(!cmd.clearance.interferes);
+        let centred_open = 0.5 * (c.timing.evo_deg + c.timing.evc_deg) - 0.5 * cmd.duration_deg();
+        assert!(centred_open < o && o < c.timing.evo_deg, "{o}");
+        // The least move: a tenth of a degree later would interfere.
+        assert!(check_event(&c, o + 0.1, cl + 0.1, 6000.0, t).interferes);
+    }
 }
 
 #[test]
