@@ -777,10 +777,10 @@ fn degrade_meaning(rule: Degrade, kind: ValveKind) -> &'static str {
             "shortest feasible event, EVC kept, EVO moved earlier"
         }
         (Degrade::HoldBdcEdge, ValveKind::Intake) => {
-            "shortest feasible event, IVC kept, IVO moved earlier"
+            "shortest feasible event, IVC kept as far as the piston allows, IVO moved earlier"
         }
         (Degrade::HoldBdcEdge, ValveKind::Exhaust) => {
-            "shortest feasible event, EVO kept, EVC moved later"
+            "shortest feasible event, EVO kept as far as the piston allows, EVC moved later"
         }
         (Degrade::Centred, _) => "shortest feasible event around the middle of the requested one",
         (Degrade::Skip, _) => "nothing flown, the cylinder closed for the cycle",
