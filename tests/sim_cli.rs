@@ -223,9 +223,10 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
         "{out}"
     );
     for text in [
-        "2 T + r + dwell",
+        "opening + T + r + dwell",
+        "7.90 ms intake and 9.80 ms exhaust",
         "intake  hold_tdc_edge",
-        "exhaust centred",
+        "exhaust hold_bdc_edge",
     ] {
         assert!(out.contains(text), "lacks {text:?}: {out}");
     }
@@ -287,7 +288,7 @@ fn rpm_sweep_json_has_one_report_per_speed_ascending() {
     assert!(infeasible[1] > 0 && infeasible[2] > 0, "{infeasible:?}");
     assert_eq!(v["first_infeasible_rpm"], 3750.0);
     assert_eq!(v["degradation_rule"]["intake"], "hold_tdc_edge");
-    assert_eq!(v["degradation_rule"]["exhaust"], "centred");
+    assert_eq!(v["degradation_rule"]["exhaust"], "hold_bdc_edge");
     for r in sweep {
         assert_eq!(r["valves"].as_array().unwrap().len(), 16);
         assert_eq!(r["cycles"], 2);
