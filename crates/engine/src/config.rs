@@ -151,7 +151,7 @@ pub struct Strategy {
 pub struct Infeasible {
     /// Rule for intake events (default `hold_tdc_edge`: IVO kept, IVC as early as feasible).
     pub intake: Degrade,
-    /// Rule for exhaust events (default `centred`).
+    /// Rule for exhaust events (default `hold_bdc_edge`: EVO kept where the piston allows).
     pub exhaust: Degrade,
 }
 
@@ -174,9 +174,10 @@ pub enum Degrade {
     /// EVO earlier). Degradation then never brings a valve nearer the piston.
     HoldTdcEdge,
     /// Fly the shortest feasible event instead, keeping the edge at BDC (IVC of an intake event,
-    /// EVO of an exhaust event) and moving the other edge (IVO earlier, EVC later). An exhaust
-    /// valve then opens against the cylinder pressure it was planned for, not against the
-    /// higher pressure of an earlier angle.
+    /// EVO of an exhaust event) and moving the other edge across the gas-exchange TDC (IVO
+    /// earlier, EVC later) as far as the piston allows; beyond that, moving the event towards
+    /// the [`Degrade::HoldTdcEdge`] placement by the least angle that clears the piston. An
+    /// exhaust valve then opens against the cylinder pressure it was planned for where it can.
     HoldBdcEdge,
     /// Fly the shortest feasible event instead, centred on the requested one (the valve opens
     /// earlier and closes later by the same angle).

@@ -5,9 +5,10 @@
 //!
 //! Targets are engine crank angles (unwrapped, from the firing TDC of cylinder 1; see
 //! [`crate::crank`]). The open angle is where the valve's lift rises through the checking lift,
-//! the close angle where it falls through it again. Between them the valve flies open (one
-//! transition T), rests on the open seat (at least the minimum dwell), is released (release
-//! delay r) and flies back (T): an event shorter than `2 T + r + dwell` at the current speed
+//! the close angle where it falls through it again. Between them the valve flies open (its
+//! opening: one transition T for an intake, the slower `T_ex` of an exhaust against the
+//! blowdown), rests on the open seat (at least the minimum dwell), is released (release delay
+//! r) and flies back (T): an event shorter than `opening + T + r + dwell` at the current speed
 //! cannot happen. (Timed at the checking lift, the flights from the seat to it and from it to
 //! the seat lie outside the event, so the bound is conservative by those two fractions of a
 //! millisecond.)
@@ -84,6 +85,9 @@ impl ValveTiming {
         self.opening_s(kind) + self.transition_s + self.release_delay_s + min_dwell_s
     }
 }
+
+/// A request's kind and open and close angles (bits), the key of a plan's placements.
+type BdcRequest = (ValveKind, u64, u64);
 
 /// Bisection steps of [`bdc_edge_placement`]: the shift is found to 2^-24 of its range.
 const BDC_EDGE_BISECTIONS: usize = 24;
@@ -535,6 +539,9 @@ impl Scheduler {
         let ids = cfg.valve_ids();
 
         let mut skipped = vec![false; n];
+        // The hold_bdc_edge placements of this plan (a bisection on the clearance check, the
+        // same for every cylinder with the same request: every exhaust event, at one speed).
+        let mut bdc_placements: Vec<(BdcRequest, (f64, f64))> = Vec::new();
         let mut commands = Vec::with_capacity(ids.len());
         let mut diagnostics = Vec::new();
         for c in 0..n {
@@ -572,7 +579,17 @@ impl Scheduler {
                             (mid - 0.5 * needed, mid + 0.5 * needed)
                         }
                         (Degrade::HoldBdcEdge, kind) => {
-                            bdc_edge_placement(cfg, kind, r.open, r.close, needed, op.rpm, &timing)
+                            let key = (kind, r.open.to_bits(), r.close.to_bits());
+                            match bdc_placements.iter().find(|(k, _)| *k == key) {
+                                Some(&(_, placed)) => placed,
+                                None => {
+                                    let placed = bdc_edge_placement(
+                                        cfg, kind, r.open, r.close, needed, op.rpm, &timing,
+                                    );
+                                    bdc_placements.push((key, placed));
+                                    placed
+                                }
+                            }
                         }
                         (_, ValveKind::Intake) => (r.open, r.open + needed),
                         (_, ValveKind::Exhaust) => (r.close - needed, r.close),
@@ -599,11 +616,11 @@ impl Scheduler {
                     skipped[c] = true;
                 }
                 resolved[j] = (open, close, action);
-                infeasible[j] = resolution.map(|res| (res, requested_s));
+                infeasible[j] = resolution.map(|res| (res, requested_s, min_s));
             }
             // An event that cannot be flown closes the whole cylinder for the cycle.
             for (j, r) in requests.iter().enumerate() {
-                let Some((mut resolution, requested_s)) = infeasible[j] else {
+                let Some((mut resolution, requested_s, min_s)) = infeasible[j] else {
                     continue;
                 };
                 if skipped[c] && matches!(resolution, Resolution::Degraded { .. }) {
@@ -618,7 +635,7 @@ impl Scheduler {
                         valve: *id,
                         rpm: op.rpm,
                         requested_ms: requested_s * 1e3,
-                        min_ms: timing.min_event_s(r.kind, dwell_s) * 1e3,
+                        min_ms: min_s * 1e3,
                         resolution,
                     });
                 }
