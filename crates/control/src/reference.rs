@@ -7,8 +7,11 @@
 //!
 //! - a coasting flux lambda_c far from the seat (built at the full supply from the release
 //!   command: the magnet is weak far away, and the flux must be there when it is not);
-//! - from the boost gap g_b on, the flux rises linearly with the closing gap to the touch flux
-//!   lambda_t, at which the force on the seat is `holding_margin` times the springs' force.
+//! - from the boost gap g_b on, the flux moves as (g / g_b)^0.3 with the closing gap to the
+//!   touch flux lambda_t, at which the force on the seat is `holding_margin` times the springs' force.
+//! - Against a gas force the coasting flux lies above the touch flux and the schedule falls
+//!   over the boost gap; there it is capped at the balance flux ([`BalanceCap`]), so that the
+//!   magnet does not drive an armature that arrives slowly into the seat.
 //!
 //! Indexed by position, the schedule gives the same force at the same place whatever the clock
 //! says, so a plant that swings faster or slower than the model meets the same energy balance.
@@ -121,6 +124,11 @@ pub struct ReferencePlan {
     pub opening_gas: GasBelief,
     /// Holding current before the release and after the landing [A].
     pub holding_current_a: f64,
+    /// Where the plan coasts above its touch flux (against a gas force the magnet must pull
+    /// harder in flight than it needs to hold), the falling flux is capped over the boost gap at
+    /// the flux whose force is this multiple of what holds the model there (springs, expected
+    /// gas, friction): [`BalanceCap`]. `None`: no cap.
+    pub balance_margin: Option<f64>,
 }
 
 impl ReferencePlan {
@@ -146,6 +154,7 @@ impl Default for ReferencePlan {
             boost_voltage_v: 150.0,
             opening_gas: GasBelief::none(),
             holding_current_a: 0.4,
+            balance_margin: Some(1.0),
         }
     }
 }
@@ -169,6 +178,8 @@ pub struct Reference {
     pub touch_flux_wb: f64,
     /// Gap at which the boost starts [m].
     pub boost_gap_m: f64,
+    /// The schedule's cap, where the plan has one.
+    pub balance_cap: Option<BalanceCap>,
     /// Model release delay: command to motion start [s].
     pub release_delay_s: f64,
     /// The flux loop the plan was flown with (the controller's).
@@ -226,6 +237,71 @@ pub struct FluxSchedule {
     pub coast_wb: f64,
     pub touch_wb: f64,
     pub boost_gap_m: f64,
+    /// The cap of a schedule that falls from a coasting flux above the touch flux.
+    pub cap: Option<BalanceCap>,
+}
+
+/// Points of a [`BalanceCap`], spaced quadratically in the gap (dense at the seat, where the
+/// flux of a given force changes on the scale of k2).
+pub const BALANCE_CAP_POINTS: usize = 32;
+
+/// The flux over the boost gap at which the model's magnet pulls `margin` times what holds the
+/// armature in place there (springs, the gas force expected, friction). A schedule falling from
+/// a coasting flux above the touch flux would otherwise pull far harder than that over the last
+/// few tenths of a millimetre (the saturated force stays near k1 k7^2 / 2 = 1317 N all the way
+/// in) and drive the armature into the seat; capped, an armature slowed to a crawl at the boost
+/// gap creeps in instead of being accelerated.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BalanceCap {
+    boost_gap_m: f64,
+    flux_wb: [f64; BALANCE_CAP_POINTS],
+}
+
+impl BalanceCap {
+    /// The cap of the model's transition towards `to` under `plan`, with `margin`.
+    pub fn new(model: &ActuatorParams, to: Seat, plan: &ReferencePlan, margin: f64) -> Self {
+        let z0 = model.mechanical.half_travel_m;
+        let mech = &model.mechanical;
+        let last = (BALANCE_CAP_POINTS - 1) as f64;
+        let flux_wb = core::array::from_fn(|k| {
+            let gap = plan.boost_gap_m * (k as f64 / last).powi(2);
+            // The gas pushes the opening back towards the closed seat; the lift of the lower
+            // seat's gap g is 2 z0 - g.
+            let gas = match to {
+                Seat::Lower => plan.opening_gas.at(2.0 * z0 - gap),
+                Seat::Upper => 0.0,
+            };
+            let hold = 2.0 * mech.spring_n_per_m * (z0 - gap) + gas + mech.friction_n;
+            flux_for_force(&model.magnet, gap, margin * hold)
+        });
+        Self {
+            boost_gap_m: plan.boost_gap_m,
+            flux_wb,
+        }
+    }
+
+    /// The capped flux at `gap` and its slope along the travel, d lambda / d s (linear between
+    /// the points; the boost gap's beyond it) [Wb, Wb/m].
+    #[inline]
+    pub fn at_gap(&self, gap: f64) -> (f64, f64) {
+        let last = BALANCE_CAP_POINTS - 1;
+        let x = (gap.max(0.0) / self.boost_gap_m).min(1.0).sqrt() * last as f64;
+        let k = (x.floor() as usize).min(last - 1);
+        let f = x - k as f64;
+        let (a, b) = (self.flux_wb[k], self.flux_wb[k + 1]);
+        let gap_of = |j: usize| self.boost_gap_m * (j as f64 / last as f64).powi(2);
+        // The flux falls towards the seat: its slope along the travel is the negative of the
+        // slope over the gap.
+        let slope = -(b - a) / (gap_of(k + 1) - gap_of(k));
+        (a + f * (b - a), slope)
+    }
+
+    /// The cap raised by `delta_wb` (a schedule offset as a whole).
+    pub fn raised(&self, delta_wb: f64) -> Self {
+        let mut c = *self;
+        c.flux_wb.iter_mut().for_each(|f| *f += delta_wb);
+        c
+    }
 }
 
 impl FluxSchedule {
@@ -242,10 +318,16 @@ impl FluxSchedule {
             let x = (gap.max(1e-9) / self.boost_gap_m).min(1.0);
             let rise = self.touch_wb - self.coast_wb;
             let slope = rise * p * x.powf(p - 1.0) / self.boost_gap_m;
-            (
-                self.touch_wb - rise * x.powf(p),
-                slope.min(MAX_FLUX_SLOPE_WB_PER_M),
-            )
+            let flux = self.touch_wb - rise * x.powf(p);
+            match self.cap {
+                Some(cap) if self.coast_wb > self.touch_wb => match cap.at_gap(gap) {
+                    (capped, cap_slope) if capped < flux => {
+                        (capped, cap_slope.min(MAX_FLUX_SLOPE_WB_PER_M))
+                    }
+                    _ => (flux, slope.min(MAX_FLUX_SLOPE_WB_PER_M)),
+                },
+                _ => (flux, slope.min(MAX_FLUX_SLOPE_WB_PER_M)),
+            }
         }
     }
 }
@@ -474,10 +556,14 @@ impl Reference {
             });
         }
         let touch_wb = flux_for_force(mag, 0.0, needed);
-        let schedule = |coast_wb: f64| FluxSchedule {
+        let cap = plan
+            .balance_margin
+            .map(|m| BalanceCap::new(model, to, plan, m));
+        let schedule = |coast_wb: f64, cap: Option<BalanceCap>| FluxSchedule {
             coast_wb,
             touch_wb,
             boost_gap_m: plan.boost_gap_m,
+            cap,
         };
         let infeasible = ReferenceError::Infeasible {
             to,
@@ -487,12 +573,20 @@ impl Reference {
         // Bisection on the coasting flux: more flux lands harder (or at all). The flux starts
         // above the touch flux too: against a gas force the magnet must pull harder in flight
         // than it needs to hold, and the schedule then falls to the touch flux near the seat.
-        let softest = |target: f64| -> Result<f64, ReferenceError> {
-            let lands_too_hard =
-                |coast: f64| match fly(model, to, plan, &schedule(coast), flux_loop, false).0 {
-                    Some((_, v)) => v > target,
-                    None => false,
-                };
+        let softest = |target: f64, cap: Option<BalanceCap>| -> Result<f64, ReferenceError> {
+            let lands_too_hard = |coast: f64| match fly(
+                model,
+                to,
+                plan,
+                &schedule(coast, cap),
+                flux_loop,
+                false,
+            )
+            .0
+            {
+                Some((_, v)) => v > target,
+                None => false,
+            };
             let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
             if !lands_too_hard(hi) {
                 return Err(infeasible.clone());
@@ -514,16 +608,25 @@ impl Reference {
         // harder landing, step by step, until it flies. A creep touches at about the speed the
         // edge gives, so the next target starts above that. The flight that decides is the one
         // recorded.
-        let mut target = plan.contact_velocity_mps;
-        let (coast, (touch, depart, trace)) = loop {
-            let coast = softest(target)?;
-            let flight = fly(model, to, plan, &schedule(coast), flux_loop, true);
-            match flight.0 {
-                Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
-                    target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
+        let search = |cap: Option<BalanceCap>| -> Result<(f64, PlanFlight, bool), ReferenceError> {
+            let mut target = plan.contact_velocity_mps;
+            loop {
+                let coast = softest(target, cap)?;
+                let flight = fly(model, to, plan, &schedule(coast, cap), flux_loop, true);
+                match flight.0 {
+                    Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
+                        target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
+                    }
+                    _ => break Ok((coast, flight, target > plan.contact_velocity_mps)),
                 }
-                _ => break (coast, flight),
             }
+        };
+        // The cap is for a plan that can land as softly as asked. One that must land harder
+        // (it would creep) touches fast either way, and then needs the touch flux to hold
+        // through the rebound: such a plan is flown without the cap.
+        let (cap, (coast, (touch, depart, trace), _)) = match search(cap)? {
+            (_, _, true) if cap.is_some() => (None, search(None)?),
+            found => (cap, found),
         };
         let (t_touch, v_touch) = touch.ok_or(infeasible)?;
         let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
@@ -564,6 +667,7 @@ impl Reference {
             coast_flux_wb: coast,
             touch_flux_wb: touch_wb,
             boost_gap_m: plan.boost_gap_m,
+            balance_cap: cap,
             release_delay_s,
             flux_loop: *flux_loop,
         })
@@ -587,6 +691,7 @@ impl Reference {
             coast_wb: self.coast_flux_wb + delta,
             touch_wb: self.touch_flux_wb + delta,
             boost_gap_m: self.boost_gap_m,
+            cap: self.balance_cap.map(|c| c.raised(delta)),
         };
         let (_, _, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
         // The approach speed the position sensor would see, planned and raised, fitted the

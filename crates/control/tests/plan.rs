@@ -1,6 +1,7 @@
 //! The planned reference: against a gas force the softest landing asked for may be a creep
 //! (the model stalls just off the seat and falls in after many milliseconds); the plan then
-//! asks for a harder landing until it flies.
+//! asks for a harder landing until it flies. Capped at the balance flux, the same plan flies at
+//! the speed asked.
 #![allow(clippy::unwrap_used)]
 
 use camless_control::reference::GasBelief;
@@ -24,14 +25,19 @@ fn blowdown() -> GasBelief {
 }
 
 fn design(gas: GasBelief) -> LqDesign {
+    design_capped(gas, LqSettings::default().plan.balance_margin)
+}
+
+fn design_capped(gas: GasBelief, balance_margin: Option<f64>) -> LqDesign {
     let mut settings = LqSettings::default();
     settings.plan.opening_gas = gas;
+    settings.plan.balance_margin = balance_margin;
     LqDesign::new(&ActuatorParams::default(), settings, 20_000.0, 50e-6).unwrap()
 }
 
 #[test]
 fn a_plan_that_would_creep_lands_harder_and_flies() {
-    let with_gas = design(blowdown());
+    let with_gas = design_capped(blowdown(), None);
     let opening = &with_gas.direction(Seat::Lower).reference;
     let asked = LqSettings::default().plan.contact_velocity_mps;
     assert!(opening.transition_s < 7.5e-3, "{} s", opening.transition_s);
@@ -58,6 +64,52 @@ fn a_plan_that_would_creep_lands_harder_and_flies() {
     // The closing of the exhaust valve has no gas either.
     let closing = &with_gas.direction(Seat::Upper).reference;
     assert!((closing.contact_velocity_mps - asked).abs() < 0.01);
+}
+
+/// The slowest speed of a reference over its last `window_m` before the seat, and its touch speed.
+fn slowest_and_touch(r: &camless_control::reference::Reference, window_m: f64) -> (f64, f64) {
+    let z0 = ActuatorParams::default().mechanical.half_travel_m;
+    let approach = &r.samples()[..r.contact_index];
+    let slowest = approach
+        .iter()
+        .filter(|s| s.position_m > z0 - window_m)
+        .map(|s| s.velocity_mps)
+        .fold(f64::INFINITY, f64::min);
+    (slowest, r.contact_velocity_mps)
+}
+
+#[test]
+fn a_plan_capped_at_the_balance_flux_flies_as_softly_as_asked() {
+    let asked = LqSettings::default().plan.contact_velocity_mps;
+    let capped = design(blowdown());
+    let opening = &capped.direction(Seat::Lower).reference;
+    assert!(opening.balance_cap.is_some());
+    assert!(opening.transition_s < 7.5e-3, "{} s", opening.transition_s);
+    assert!(
+        (opening.contact_velocity_mps - asked).abs() < 0.02,
+        "{}",
+        opening.contact_velocity_mps
+    );
+    // Uncapped, the schedule falling from its coasting flux pulls near the saturated force all
+    // the way in: the armature, nearly stopped 0.7 mm off the seat, is driven into it. Capped,
+    // it keeps about the speed it had there.
+    let uncapped = design_capped(blowdown(), None);
+    let (slow, touch) = slowest_and_touch(&uncapped.direction(Seat::Lower).reference, 1.0e-3);
+    assert!(
+        touch > 2.0 * slow,
+        "uncapped: slowest {slow}, touch {touch}"
+    );
+    let (slow, touch) = slowest_and_touch(opening, 1.0e-3);
+    assert!(touch < 1.5 * slow, "capped: slowest {slow}, touch {touch}");
+    // A plan without gas never coasts above its touch flux: the cap does not change it.
+    let plain = design(GasBelief::none());
+    let plain_uncapped = design_capped(GasBelief::none(), None);
+    for to in [Seat::Lower, Seat::Upper] {
+        assert_eq!(
+            plain.direction(to).reference.samples(),
+            plain_uncapped.direction(to).reference.samples()
+        );
+    }
 }
 
 #[test]

@@ -133,6 +133,33 @@ fn exhaust_valves_open_against_the_blowdown_and_intake_valves_do_not() {
 }
 
 #[test]
+fn exhaust_openings_capped_at_the_balance_flux_are_not_driven_into_the_seat() {
+    // Against the blowdown the exhaust opening's plan coasts above its touch flux; uncapped, its
+    // falling schedule pulled an armature that arrived slowly into the seat (0.477 m/s mean over
+    // these 20 cycles before the cap, 0.343 with it; docs/control.md, "Balance cap").
+    let report = run_seeded(1500.0, 0.6, 20, 1);
+    let exhaust: Vec<usize> = report
+        .valves
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.kind == camless_engine::ValveKind::Exhaust)
+        .map(|(k, _)| k)
+        .collect();
+    let openings: Vec<f64> = report
+        .events
+        .iter()
+        .filter(|e| e.kind == EventKind::Open && exhaust.contains(&e.valve_index))
+        .filter_map(|e| e.contact_velocity_mps)
+        .collect();
+    assert_eq!(openings.len(), 160);
+    let mean = openings.iter().sum::<f64>() / openings.len() as f64;
+    assert!(
+        mean < 0.40,
+        "exhaust openings land at {mean} m/s on average"
+    );
+}
+
+#[test]
 fn the_simulation_is_pure_computation() {
     let src = include_str!("../src/lib.rs");
     for word in [
@@ -186,7 +213,8 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // the timing error p99 is within a crank degree, and each edge (at the checking lift) lies
     // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
     // asked (docs/sim.md); its bound, and the timing bound of 0.5 degrees, only catch a
-    // regression (0.283 m/s and 0.263 degrees today; 0.328 and 0.624 timed at the seat).
+    // regression (0.250 m/s and 0.263 degrees today; 0.283 m/s before the exhaust openings'
+    // balance cap, 0.328 and 0.624 degrees timed at the seat).
     let report = simulate(
         &EngineConfig::default(),
         &Scenario::paper(),
@@ -206,7 +234,7 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     let p99 = t.timing_error_p99_deg.expect("timing");
     assert!(p99 <= 0.5, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.30, "mean contact velocity {v} m/s");
+    assert!(v < 0.27, "mean contact velocity {v} m/s");
     for e in &report.events {
         let (Some(depart), Some(edge), Some(touch)) = (e.depart_deg, e.actual_deg, e.touch_deg)
         else {

@@ -4,6 +4,7 @@
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
+//! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
 //! floor_um, floor_margin, switch_mm, near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
 //! obs_i (observer current correction 1/s), target (learning m/s), gain (learning).
@@ -52,6 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             match k.as_str() {
                 "contact" => s.plan.contact_velocity_mps = *v,
                 "margin" => s.plan.holding_margin = *v,
+                "balance" => s.plan.balance_margin = (*v > 0.0).then_some(*v),
                 "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
