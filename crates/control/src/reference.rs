@@ -172,14 +172,9 @@ pub struct Reference {
     /// The model's contact velocity and transition time under the plan.
     pub contact_velocity_mps: f64,
     pub transition_s: f64,
-    /// The coasting flux linkage of the catching coil [Wb].
-    pub coast_flux_wb: f64,
-    /// The flux linkage at the touch [Wb].
-    pub touch_flux_wb: f64,
-    /// Gap at which the boost starts [m].
-    pub boost_gap_m: f64,
-    /// The schedule's cap, where the plan has one.
-    pub balance_cap: Option<BalanceCap>,
+    /// The flux schedule the plan was flown with: coasting and touch flux, boost gap and the
+    /// balance cap where it has one.
+    pub schedule: FluxSchedule,
     /// Model release delay: command to motion start [s].
     pub release_delay_s: f64,
     /// The flux loop the plan was flown with (the controller's).
@@ -305,6 +300,16 @@ impl BalanceCap {
 }
 
 impl FluxSchedule {
+    /// The whole schedule raised by `delta_wb` (the learning's flux offset).
+    pub fn raised(&self, delta_wb: f64) -> Self {
+        Self {
+            coast_wb: self.coast_wb + delta_wb,
+            touch_wb: self.touch_wb + delta_wb,
+            boost_gap_m: self.boost_gap_m,
+            cap: self.cap.map(|c| c.raised(delta_wb)),
+        }
+    }
+
     /// The scheduled flux at `gap` and its slope along the travel, d lambda / d s
     /// (= -d lambda / d gap) [Wb, Wb/m].
     #[inline]
@@ -318,16 +323,20 @@ impl FluxSchedule {
             let x = (gap.max(1e-9) / self.boost_gap_m).min(1.0);
             let rise = self.touch_wb - self.coast_wb;
             let slope = rise * p * x.powf(p - 1.0) / self.boost_gap_m;
-            let flux = self.touch_wb - rise * x.powf(p);
-            match self.cap {
-                Some(cap) if self.coast_wb > self.touch_wb => match cap.at_gap(gap) {
-                    (capped, cap_slope) if capped < flux => {
-                        (capped, cap_slope.min(MAX_FLUX_SLOPE_WB_PER_M))
+            let flux_of = |x: f64| self.touch_wb - rise * x.powf(p);
+            let (flux, slope) = match self.cap {
+                // Only a schedule that falls towards the seat is capped.
+                Some(cap) if self.coast_wb > self.touch_wb => {
+                    let (capped, cap_slope) = cap.at_gap(gap);
+                    if capped < flux_of(x) {
+                        (capped, cap_slope)
+                    } else {
+                        (flux_of(x), slope)
                     }
-                    _ => (flux, slope.min(MAX_FLUX_SLOPE_WB_PER_M)),
-                },
-                _ => (flux, slope.min(MAX_FLUX_SLOPE_WB_PER_M)),
-            }
+                }
+                _ => (flux_of(x), slope),
+            };
+            (flux, slope.min(MAX_FLUX_SLOPE_WB_PER_M))
         }
     }
 }
@@ -608,25 +617,33 @@ impl Reference {
         // harder landing, step by step, until it flies. A creep touches at about the speed the
         // edge gives, so the next target starts above that. The flight that decides is the one
         // recorded.
-        let search = |cap: Option<BalanceCap>| -> Result<(f64, PlanFlight, bool), ReferenceError> {
-            let mut target = plan.contact_velocity_mps;
-            loop {
-                let coast = softest(target, cap)?;
-                let flight = fly(model, to, plan, &schedule(coast, cap), flux_loop, true);
-                match flight.0 {
-                    Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
-                        target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
-                    }
-                    _ => break Ok((coast, flight, target > plan.contact_velocity_mps)),
-                }
-            }
-        };
+        //
         // The cap is for a plan that can land as softly as asked. One that must land harder
         // (it would creep) touches fast either way, and then needs the touch flux to hold
-        // through the rebound: such a plan is flown without the cap.
-        let (cap, (coast, (touch, depart, trace), _)) = match search(cap)? {
-            (_, _, true) if cap.is_some() => (None, search(None)?),
-            found => (cap, found),
+        // through the rebound: a capped plan that creeps at the speed asked is searched again
+        // without the cap (`None` here), before any harder landing.
+        let search =
+            |cap: Option<BalanceCap>| -> Result<Option<(f64, PlanFlight)>, ReferenceError> {
+                let mut target = plan.contact_velocity_mps;
+                loop {
+                    let coast = softest(target, cap)?;
+                    let flight = fly(model, to, plan, &schedule(coast, cap), flux_loop, true);
+                    match flight.0 {
+                        Some((t, v))
+                            if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS =>
+                        {
+                            if cap.is_some() {
+                                return Ok(None);
+                            }
+                            target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
+                        }
+                        _ => return Ok(Some((coast, flight))),
+                    }
+                }
+            };
+        let (cap, (coast, (touch, depart, trace))) = match search(cap)? {
+            Some(found) => (cap, found),
+            None => (None, search(None)?.ok_or_else(|| infeasible.clone())?),
         };
         let (t_touch, v_touch) = touch.ok_or(infeasible)?;
         let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
@@ -664,10 +681,7 @@ impl Reference {
             contact_index,
             contact_velocity_mps: v_touch,
             transition_s: t_touch,
-            coast_flux_wb: coast,
-            touch_flux_wb: touch_wb,
-            boost_gap_m: plan.boost_gap_m,
-            balance_cap: cap,
+            schedule: schedule(coast, cap),
             release_delay_s,
             flux_loop: *flux_loop,
         })
@@ -687,12 +701,7 @@ impl Reference {
         let window_s = (touch_s - entry_s).max(1e-6);
         // The model flown with the whole schedule raised by a small offset.
         let delta = 2e-3;
-        let raised = FluxSchedule {
-            coast_wb: self.coast_flux_wb + delta,
-            touch_wb: self.touch_flux_wb + delta,
-            boost_gap_m: self.boost_gap_m,
-            cap: self.balance_cap.map(|c| c.raised(delta)),
-        };
+        let raised = self.schedule.raised(delta);
         let (_, _, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
         // The approach speed the position sensor would see, planned and raised, fitted the
         // same way as in flight (samples at the controller's rate).

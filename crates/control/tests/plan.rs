@@ -83,7 +83,7 @@ fn a_plan_capped_at_the_balance_flux_flies_as_softly_as_asked() {
     let asked = LqSettings::default().plan.contact_velocity_mps;
     let capped = design(blowdown());
     let opening = &capped.direction(Seat::Lower).reference;
-    assert!(opening.balance_cap.is_some());
+    assert!(opening.schedule.cap.is_some());
     assert!(opening.transition_s < 7.5e-3, "{} s", opening.transition_s);
     assert!(
         (opening.contact_velocity_mps - asked).abs() < 0.02,
