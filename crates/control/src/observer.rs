@@ -29,7 +29,56 @@ pub struct ObserverGains {
     /// loop needs it) the fluxes become directly observable, and an error of the model's
     /// resistance or magnetic constants no longer drifts the force estimate.
     pub current_correction_per_s: f64,
+    /// Near a pole face, the catching coil's current read as a second position sensor
+    /// ([`SelfSensing`]); `None` is the paper's observer (and the default).
+    pub self_sensing: Option<SelfSensing>,
 }
+
+/// Self-sensing: near a pole face the coil's current says where the armature is better than the
+/// position sensor does. At a known flux (the observer integrates the applied voltage) the
+/// current grows with the air gap, i = lambda (k2 + x) / (2 k1) below the saturation onset,
+/// by about 4-8 mA per micrometre over the last 0.5 mm at the catching currents: the current
+/// sensor's 10 mA of noise are 1.5-2.5 um of position there, against the position sensor's 5 um.
+/// Near the seat that noise matters most: in flux coordinates the catching dynamics are
+/// unstable there (the magnet at the saturation onset pulls harder the smaller the gap), and
+/// the feedback that holds them turns the velocity estimate's noise into catching voltage.
+///
+/// The gap read from the current is fused with the measured position, each weighted by the
+/// inverse of its noise variance, and the fused position corrects the observer instead. While a
+/// coil's current is read as position it no longer corrects that coil's flux (one measurement
+/// cannot correct both). A plant whose k1 is off the model's scales k2 + x as read from the
+/// current; that scale is fitted within the flight against the position sensor while the gap
+/// lies between `gap_m` and `scale_band_m`, and applied inside `gap_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SelfSensing {
+    /// The current is read as position closer to the pole face than this [m].
+    pub gap_m: f64,
+    /// Farther than `gap_m` and closer than this, the scale of the gap read from the current is
+    /// fitted against the position sensor [m].
+    pub scale_band_m: f64,
+    /// The position sensor's noise the fusion assumes [m rms].
+    pub position_noise_m: f64,
+    /// The current sensor's noise the fusion assumes [A rms].
+    pub current_noise_a: f64,
+}
+
+impl Default for SelfSensing {
+    /// The paper scenario's sensors (5 um, 10 mA rms), read inside 0.5 mm (the near stage),
+    /// the scale fitted from 2.5 mm.
+    fn default() -> Self {
+        Self {
+            gap_m: 0.5e-3,
+            scale_band_m: 2.5e-3,
+            position_noise_m: 5e-6,
+            current_noise_a: 0.01,
+        }
+    }
+}
+
+/// Below this measured current a coil says too little about its gap to be read as position [A].
+const SELF_SENSING_MIN_CURRENT_A: f64 = 0.1;
+/// Step of the numerical derivative of the current over the gap [m].
+const SELF_SENSING_GAP_STEP_M: f64 = 0.5e-6;
 
 impl ObserverGains {
     /// The correction gains per sample of `dt` [1, 1/s, 1/s^2] that put the three poles of the
@@ -59,6 +108,7 @@ impl Default for ObserverGains {
         Self {
             bandwidth_rad_s: 6000.0,
             current_correction_per_s: 2000.0,
+            self_sensing: None,
         }
     }
 }
@@ -166,6 +216,9 @@ pub struct Observer {
     /// [`ObserverGains::per_sample`] with the sample period and bandwidth they were computed
     /// for (both fixed in a controller; the exponential is not worth a call every sample).
     per_sample: (f64, f64, [f64; 3]),
+    /// Self-sensing's scale fit per coil (upper, lower): sums of (k2 + measured gap) times
+    /// (k2 + gap read from the current), and of the latter squared.
+    scale_sums: [[f64; 2]; 2],
 }
 
 impl Observer {
@@ -179,6 +232,7 @@ impl Observer {
             state: ObservedState::default(),
             substeps: OBSERVER_SUBSTEPS,
             per_sample: (0.0, 0.0, [0.0; 3]),
+            scale_sums: [[0.0; 2]; 2],
         };
         o.reset(seat, 0.0, 0.0);
         o
@@ -196,6 +250,7 @@ impl Observer {
             flux_of_current(mag, z0 + z, current_lower),
         ];
         self.disturbance = 0.0;
+        self.scale_sums = [[0.0; 2]; 2];
         self.refresh();
     }
 
@@ -203,6 +258,7 @@ impl Observer {
     pub fn reset_at(&mut self, position_m: f64, velocity_mps: f64) {
         self.y = [position_m, velocity_mps, 0.0, 0.0];
         self.disturbance = 0.0;
+        self.scale_sums = [[0.0; 2]; 2];
         self.refresh();
     }
 
@@ -279,7 +335,13 @@ impl Observer {
             }
             self.bound(z0);
         }
-        let e = measured_position - self.y[0];
+        let (position, read) = match (self.gains.self_sensing, measured_currents) {
+            (Some(sensing), Some(currents)) => {
+                self.self_sensed_position(&sensing, measured_position, currents)
+            }
+            _ => (measured_position, [false; 2]),
+        };
+        let e = position - self.y[0];
         // While resting on a seat the model is right by construction (the seat holds it).
         let resting = self.y[0].abs() >= z0 && e.abs() < 20e-6;
         if !resting {
@@ -302,12 +364,74 @@ impl Observer {
                 let (xu, xl) = (z0 - self.y[0], z0 + self.y[0]);
                 let target_u = flux_of_current(mag, xu, iu.max(0.0));
                 let target_l = flux_of_current(mag, xl, il.max(0.0));
-                self.y[2] += k * (target_u - self.y[2]);
-                self.y[3] += k * (target_l - self.y[3]);
+                if !read[0] {
+                    self.y[2] += k * (target_u - self.y[2]);
+                }
+                if !read[1] {
+                    self.y[3] += k * (target_l - self.y[3]);
+                }
             }
         }
         self.bound(z0);
         self.refresh();
+    }
+
+    /// The measured position fused with the positions the coils' currents give at the
+    /// predicted fluxes ([`SelfSensing`]), and which coils were read.
+    fn self_sensed_position(
+        &mut self,
+        sensing: &SelfSensing,
+        measured_position: f64,
+        (current_upper, current_lower): (f64, f64),
+    ) -> (f64, [bool; 2]) {
+        let mag = self.model.magnet;
+        let z0 = self.model.mechanical.half_travel_m;
+        let k2 = mag.k2_m;
+        let weight_sensor = 1.0 / (sensing.position_noise_m * sensing.position_noise_m);
+        let (mut sum, mut weights) = (weight_sensor * measured_position, weight_sensor);
+        let mut read = [false; 2];
+        let coils = [
+            (self.y[0], self.y[2], current_upper, 1.0),
+            (-self.y[0], self.y[3], current_lower, -1.0),
+        ];
+        for (k, (s, flux, measured_current, d)) in coils.into_iter().enumerate() {
+            let gap = z0 - s;
+            if gap >= sensing.scale_band_m || measured_current < SELF_SENSING_MIN_CURRENT_A {
+                continue;
+            }
+            // Above the saturation onset the plant's current follows the paper's law, not a
+            // flux linkage of the gap: read only below it.
+            if flux <= 0.0 || measured_current >= mag.saturation_current(gap.max(0.0)) {
+                continue;
+            }
+            let h = SELF_SENSING_GAP_STEP_M;
+            let g = gap.max(h);
+            let slope = (current_of_flux(&mag, g + h, flux) - current_of_flux(&mag, g - h, flux))
+                / (2.0 * h);
+            if slope <= 0.0 {
+                continue;
+            }
+            let read_gap = g + (measured_current - current_of_flux(&mag, g, flux)) / slope;
+            let sums = &mut self.scale_sums[k];
+            if gap >= sensing.gap_m {
+                let measured_gap = z0 - d * measured_position;
+                sums[0] += (k2 + measured_gap) * (k2 + read_gap);
+                sums[1] += (k2 + read_gap) * (k2 + read_gap);
+                continue;
+            }
+            let scale = if sums[1] > 0.0 {
+                sums[0] / sums[1]
+            } else {
+                1.0
+            };
+            let sensed_gap = scale * (k2 + read_gap) - k2;
+            let noise = sensing.current_noise_a / slope;
+            let w = 1.0 / (noise * noise);
+            sum += w * d * (z0 - sensed_gap);
+            weights += w;
+            read[k] = true;
+        }
+        (sum / weights, read)
     }
 
     fn bound(&mut self, z0: f64) {
@@ -344,6 +468,7 @@ mod tests {
         let gains = ObserverGains {
             bandwidth_rad_s: 1e-9,
             current_correction_per_s: 0.0,
+            self_sensing: None,
         };
         let flight = |n: u32| {
             let mut o = Observer::new(ActuatorParams::default(), gains, Seat::Upper);
@@ -400,6 +525,7 @@ mod tests {
             let g = ObserverGains {
                 bandwidth_rad_s: w,
                 current_correction_per_s: 0.0,
+                self_sensing: None,
             };
             let [l1, l2, l3] = g.per_sample(dt);
             let a = Matrix3::new(1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
@@ -433,6 +559,7 @@ mod tests {
         let g = ObserverGains {
             bandwidth_rad_s: w,
             current_correction_per_s: 0.0,
+            self_sensing: None,
         };
         let [l1, l2, l3] = g.per_sample(dt);
         for (got, want) in [

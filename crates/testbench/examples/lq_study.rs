@@ -2,12 +2,14 @@
 //! settings changed from the defaults, one line of figures per setting.
 //!
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
-//! [--learn] [--list] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
+//! [--learn] [--list] [--poles] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
 //! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
 //! floor_um, floor_margin, switch_mm, near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
-//! obs_i (observer current correction 1/s), target (learning m/s), gain (learning).
+//! obs_i (observer current correction 1/s), self_sense_mm (self-sensing gap, 0 for none),
+//! target (learning m/s), gain (learning). `--poles` prints, along the opening plan, the poles of
+//! the catching dynamics linearised in flux coordinates and the near stage's gains.
 
 use camless_control::ControllerKind;
 use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
@@ -19,6 +21,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut learn = false;
     let mut trace_file: Option<String> = None;
     let mut list = false;
+    let mut poles = false;
     let mut cycles = 0u32;
     let mut trace_run = 0u64;
     let mut trace_at: Option<u32> = None;
@@ -32,6 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--runs" => runs = args.next().ok_or("--runs needs N")?.parse()?,
             "--learn" => learn = true,
             "--list" => list = true,
+            "--poles" => poles = true,
             "--cycles" => cycles = args.next().ok_or("--cycles needs K")?.parse()?,
             "--run" => trace_run = args.next().ok_or("--run needs K")?.parse()?,
             "--at" => trace_at = Some(args.next().ok_or("--at needs K")?.parse()?),
@@ -65,6 +69,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "near_v" => s.near.velocity_mps = *v,
                 "obs_w" => s.observer.bandwidth_rad_s = *v,
                 "obs_i" => s.observer.current_correction_per_s = *v,
+                "self_sense_mm" => {
+                    s.observer.self_sensing =
+                        (*v > 0.0).then(|| camless_control::observer::SelfSensing {
+                            gap_m: v * 1e-3,
+                            ..Default::default()
+                        })
+                }
                 "near_i" => s.near.current_a = *v,
                 "far_i" => s.far.current_a = *v,
                 "target" => s.learning_target_mps = *v,
@@ -74,6 +85,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let bench = Testbench::with_config(&scenario, choice, config)?;
+    if poles {
+        print_poles(&scenario, &config)?;
+    }
     if cycles > 0 {
         let mut session = bench.session(
             trace_run,
@@ -216,5 +230,56 @@ fn write_trace(
         );
     }
     std::fs::write(path, out)?;
+    Ok(())
+}
+
+/// The poles of the catching dynamics [s, v, flux] linearised where the opening plan crosses a
+/// few gaps (a positive real part: unstable at a constant flux), and the near stage's gains.
+fn print_poles(
+    scenario: &Scenario,
+    config: &camless_control::ControllerConfig,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let ControllerKind::Lq(settings) = config.kind else {
+        return Ok(());
+    };
+    let model = scenario.model;
+    let to = camless_physics::Seat::Lower;
+    let design =
+        camless_control::LqDesign::new(&model, settings, config.sample_hz, config.command_delay_s)?;
+    let dir = design.direction(to);
+    let z0 = model.mechanical.half_travel_m;
+    println!(
+        "near gains: {:.0} V/m, {:.0} V/(m/s), {:.0} V/Wb",
+        dir.near.k[0], dir.near.k[1], dir.near.k[2]
+    );
+    for gap_mm in [2.0, 1.0, 0.5, 0.25, 0.1, 0.05, 0.02] {
+        let gap = gap_mm * 1e-3;
+        let Some(r) = dir
+            .reference
+            .samples()
+            .iter()
+            .find(|r| z0 - r.position_m <= gap)
+        else {
+            continue;
+        };
+        let op = camless_control::lq::OperatingPoint {
+            gap_m: gap,
+            current_a: r.current_a,
+            velocity_mps: r.velocity_mps,
+        };
+        let (a, _) = camless_control::lq::linearise(&model, to, &op);
+        let mut eig: Vec<String> = a
+            .complex_eigenvalues()
+            .iter()
+            .map(|c| format!("{:.0}{:+.0}i", c.re, c.im))
+            .collect();
+        eig.sort();
+        println!(
+            "gap {gap_mm:5.2} mm: current {:.3} A, speed {:.3} m/s, poles [1/s] {}",
+            r.current_a,
+            r.velocity_mps,
+            eig.join(" ")
+        );
+    }
     Ok(())
 }

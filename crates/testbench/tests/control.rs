@@ -128,3 +128,76 @@ fn the_flux_floor_keeps_a_fast_touch_on_the_seat() {
     assert!(!with.failures.any(), "{with:?}");
     assert!(with.contact_velocity_mps.unwrap() > 0.25, "{with:?}");
 }
+
+/// The soft plan of docs/control.md's self-sensing study: landing at 0.05 m/s on the model,
+/// neither the flux floor nor the capture above 0.05 m/s pulling the plan's own approach in.
+fn soft_plan(self_sensing: bool) -> camless_control::ControllerConfig {
+    let mut config = ControllerChoice::Lq.config();
+    if let camless_control::ControllerKind::Lq(s) = &mut config.kind {
+        s.plan.contact_velocity_mps = 0.05;
+        s.floor_gap_m = 0.0;
+        s.capture_velocity_mps = 0.05;
+        s.observer.self_sensing =
+            self_sensing.then(camless_control::observer::SelfSensing::default);
+    }
+    config
+}
+
+#[test]
+fn self_sensing_estimates_the_approach_closer_and_lands_softer() {
+    // Plants like the model and the paper's sensors: what is left of the spread of landings is
+    // the position sensor's noise, fed through the feedback that holds the unstable approach.
+    let mut text = String::from("[spread]\n");
+    for p in [
+        "mass",
+        "spring",
+        "damping",
+        "friction",
+        "resistance",
+        "k1",
+        "k2",
+        "force_max",
+        "chi2_min",
+    ] {
+        text += &format!("{p}_pct = 0\n");
+    }
+    let scenario = Scenario::from_toml_str(&text).unwrap();
+    let study = |self_sensing: bool| {
+        let bench =
+            Testbench::with_config(&scenario, ControllerChoice::Lq, soft_plan(self_sensing))
+                .unwrap();
+        let summary = Summary::of(&bench.run_many(0..50, &RunOptions::default()).unwrap());
+        // The estimate's speed error over the last 0.4 mm before the touch, ten flights.
+        let z0 = scenario.plant.mechanical.half_travel_m;
+        let (mut sum, mut n) = (0.0, 0usize);
+        for run in 0..10 {
+            let (_, trace) = bench.run_traced(run, &RunOptions::default()).unwrap();
+            for s in trace.samples.iter().take_while(|s| s.position_m > -z0) {
+                if let (Some(e), true) = (s.estimate, s.position_m < -z0 + 0.4e-3) {
+                    sum += (e.velocity_mps - s.velocity_mps).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        (summary, (sum / n as f64).sqrt())
+    };
+    let (plain, plain_rms) = study(false);
+    let (sensed, sensed_rms) = study(true);
+    // Measured: 0.028 against 0.020 m/s rms; landings 0.099 m/s (max 0.208) against 0.072 m/s
+    // (max 0.137), none failed.
+    assert!(
+        sensed_rms < 0.8 * plain_rms,
+        "speed error {plain_rms} -> {sensed_rms} m/s rms"
+    );
+    assert_eq!(sensed.failures, 0, "{sensed:?}");
+    let (a, b) = (
+        plain.contact_velocity_mps.max.unwrap(),
+        sensed.contact_velocity_mps.max.unwrap(),
+    );
+    assert!(b < 0.75 * a, "max contact velocity {a} -> {b} m/s");
+    let (a, b) = (
+        plain.contact_velocity_mps.mean.unwrap(),
+        sensed.contact_velocity_mps.mean.unwrap(),
+    );
+    assert!(b < 0.85 * a, "mean contact velocity {a} -> {b} m/s");
+}
