@@ -36,9 +36,10 @@ pub struct ObserverGains {
 
 /// Self-sensing: near a pole face the coil's current says where the armature is better than the
 /// position sensor does. At a known flux (the observer integrates the applied voltage) the
-/// current grows with the air gap, i = lambda (k2 + x) / (2 k1) below the saturation onset,
-/// by about 4-8 mA per micrometre over the last 0.5 mm at the catching currents: the current
-/// sensor's 10 mA of noise are 1.5-2.5 um of position there, against the position sensor's 5 um.
+/// current grows with the air gap, i = lambda (k2 + x) / (2 k1) below the saturation onset: at
+/// the plan's flux by 1.8 mA per micrometre at 0.5 mm and 5-7 over the last 0.1 mm, so the
+/// current sensor's 10 mA of noise are 5.5 um of position at 0.5 mm and 1.4-2.0 um over the last
+/// 0.1 mm, against the position sensor's 5 um (`lq_study --poles`, docs/control.md).
 /// Near the seat that noise matters most: in flux coordinates the catching dynamics are
 /// unstable there (the magnet at the saturation onset pulls harder the smaller the gap), and
 /// the feedback that holds them turns the velocity estimate's noise into catching voltage.
@@ -362,13 +363,11 @@ impl Observer {
             if k > 0.0 {
                 let mag = &self.model.magnet;
                 let (xu, xl) = (z0 - self.y[0], z0 + self.y[0]);
-                let target_u = flux_of_current(mag, xu, iu.max(0.0));
-                let target_l = flux_of_current(mag, xl, il.max(0.0));
                 if !read[0] {
-                    self.y[2] += k * (target_u - self.y[2]);
+                    self.y[2] += k * (flux_of_current(mag, xu, iu.max(0.0)) - self.y[2]);
                 }
                 if !read[1] {
-                    self.y[3] += k * (target_l - self.y[3]);
+                    self.y[3] += k * (flux_of_current(mag, xl, il.max(0.0)) - self.y[3]);
                 }
             }
         }
@@ -384,7 +383,7 @@ impl Observer {
         measured_position: f64,
         (current_upper, current_lower): (f64, f64),
     ) -> (f64, [bool; 2]) {
-        let mag = self.model.magnet;
+        let mag = &self.model.magnet;
         let z0 = self.model.mechanical.half_travel_m;
         let k2 = mag.k2_m;
         let weight_sensor = 1.0 / (sensing.position_noise_m * sensing.position_noise_m);
@@ -396,22 +395,23 @@ impl Observer {
         ];
         for (k, (s, flux, measured_current, d)) in coils.into_iter().enumerate() {
             let gap = z0 - s;
-            if gap >= sensing.scale_band_m || measured_current < SELF_SENSING_MIN_CURRENT_A {
-                continue;
-            }
             // Above the saturation onset the plant's current follows the paper's law, not a
             // flux linkage of the gap: read only below it.
-            if flux <= 0.0 || measured_current >= mag.saturation_current(gap.max(0.0)) {
+            if gap >= sensing.scale_band_m
+                || flux <= 0.0
+                || measured_current < SELF_SENSING_MIN_CURRENT_A
+                || measured_current >= mag.saturation_current(gap.max(0.0))
+            {
                 continue;
             }
             let h = SELF_SENSING_GAP_STEP_M;
             let g = gap.max(h);
-            let slope = (current_of_flux(&mag, g + h, flux) - current_of_flux(&mag, g - h, flux))
-                / (2.0 * h);
+            let slope =
+                (current_of_flux(mag, g + h, flux) - current_of_flux(mag, g - h, flux)) / (2.0 * h);
             if slope <= 0.0 {
                 continue;
             }
-            let read_gap = g + (measured_current - current_of_flux(&mag, g, flux)) / slope;
+            let read_gap = g + (measured_current - current_of_flux(mag, g, flux)) / slope;
             let sums = &mut self.scale_sums[k];
             if gap >= sensing.gap_m {
                 let measured_gap = z0 - d * measured_position;

@@ -9,7 +9,8 @@
 //! floor_um, floor_margin, switch_mm, near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
 //! obs_i (observer current correction 1/s), self_sense_mm (self-sensing gap, 0 for none),
 //! target (learning m/s), gain (learning). `--poles` prints, along the opening plan, the poles of
-//! the catching dynamics linearised in flux coordinates and the near stage's gains.
+//! the catching dynamics linearised in flux coordinates, the current's change with the gap at
+//! the plan's flux, and the near stage's gains.
 
 use camless_control::ControllerKind;
 use camless_testbench::{ControllerChoice, RunOptions, Scenario, Summary, Testbench};
@@ -234,7 +235,8 @@ fn write_trace(
 }
 
 /// The poles of the catching dynamics [s, v, flux] linearised where the opening plan crosses a
-/// few gaps (a positive real part: unstable at a constant flux), and the near stage's gains.
+/// few gaps (a positive real part: unstable at a constant flux), the current's change with the
+/// gap there (what self-sensing reads) and the near stage's gains.
 fn print_poles(
     scenario: &Scenario,
     config: &camless_control::ControllerConfig,
@@ -254,31 +256,32 @@ fn print_poles(
     );
     for gap_mm in [2.0, 1.0, 0.5, 0.25, 0.1, 0.05, 0.02] {
         let gap = gap_mm * 1e-3;
-        let Some(r) = dir
-            .reference
-            .samples()
-            .iter()
-            .find(|r| z0 - r.position_m <= gap)
-        else {
-            continue;
-        };
+        let r = dir.reference.at_position(z0 - gap);
         let op = camless_control::lq::OperatingPoint {
             gap_m: gap,
             current_a: r.current_a,
             velocity_mps: r.velocity_mps,
         };
         let (a, _) = camless_control::lq::linearise(&model, to, &op);
-        let mut eig: Vec<String> = a
-            .complex_eigenvalues()
+        let mut eig = a.complex_eigenvalues().as_slice().to_vec();
+        eig.sort_by(|x, y| x.re.total_cmp(&y.re));
+        let eig: Vec<String> = eig
             .iter()
             .map(|c| format!("{:.0}{:+.0}i", c.re, c.im))
             .collect();
-        eig.sort();
+        // What self-sensing reads: the current's change with the gap at the plan's flux.
+        let current =
+            |g: f64| camless_control::observer::current_of_flux(&model.magnet, g, r.flux_wb);
+        let h = 0.5e-6;
+        let slope_a_per_m = (current(gap + h) - current(gap - h)) / (2.0 * h);
         println!(
-            "gap {gap_mm:5.2} mm: current {:.3} A, speed {:.3} m/s, poles [1/s] {}",
+            "gap {gap_mm:5.2} mm: current {:.3} A, speed {:.3} m/s, poles [1/s] {}; current per gap {:.1} mA/um ({:.1} um per {:.0} mA)",
             r.current_a,
             r.velocity_mps,
-            eig.join(" ")
+            eig.join(" "),
+            slope_a_per_m * 1e-3,
+            scenario.sensors.current.noise_rms / slope_a_per_m * 1e6,
+            scenario.sensors.current.noise_rms * 1e3,
         );
     }
     Ok(())

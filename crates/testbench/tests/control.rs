@@ -147,38 +147,30 @@ fn soft_plan(self_sensing: bool) -> camless_control::ControllerConfig {
 fn self_sensing_estimates_the_approach_closer_and_lands_softer() {
     // Plants like the model and the paper's sensors: what is left of the spread of landings is
     // the position sensor's noise, fed through the feedback that holds the unstable approach.
-    let mut text = String::from("[spread]\n");
-    for p in [
-        "mass",
-        "spring",
-        "damping",
-        "friction",
-        "resistance",
-        "k1",
-        "k2",
-        "force_max",
-        "chi2_min",
-    ] {
-        text += &format!("{p}_pct = 0\n");
-    }
-    let scenario = Scenario::from_toml_str(&text).unwrap();
+    let scenario =
+        Scenario::from_toml_str(include_str!("../../../deploy/scenarios/no-spread.toml")).unwrap();
     let study = |self_sensing: bool| {
         let bench =
             Testbench::with_config(&scenario, ControllerChoice::Lq, soft_plan(self_sensing))
                 .unwrap();
-        let summary = Summary::of(&bench.run_many(0..50, &RunOptions::default()).unwrap());
-        // The estimate's speed error over the last 0.4 mm before the touch, ten flights.
+        // The estimate's speed error over the last 0.4 mm before the touch: the first ten of
+        // the 50 flights, traced.
+        let options = RunOptions::default();
         let z0 = scenario.plant.mechanical.half_travel_m;
         let (mut sum, mut n) = (0.0, 0usize);
+        let mut results = Vec::new();
         for run in 0..10 {
-            let (_, trace) = bench.run_traced(run, &RunOptions::default()).unwrap();
+            let (result, trace) = bench.run_traced(run, &options).unwrap();
             for s in trace.samples.iter().take_while(|s| s.position_m > -z0) {
                 if let (Some(e), true) = (s.estimate, s.position_m < -z0 + 0.4e-3) {
                     sum += (e.velocity_mps - s.velocity_mps).powi(2);
                     n += 1;
                 }
             }
+            results.push(result);
         }
+        results.extend(bench.run_many(10..50, &options).unwrap());
+        let summary = Summary::of(&results);
         (summary, (sum / n as f64).sqrt())
     };
     let (plain, plain_rms) = study(false);
