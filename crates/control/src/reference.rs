@@ -102,6 +102,12 @@ impl GasBelief {
     pub fn is_none(&self) -> bool {
         self.len == 0
     }
+
+    /// Whether any force is expected (a table of zeros, a scenario's `force_n = 0`, expects
+    /// none).
+    pub fn expects_force(&self) -> bool {
+        self.points[..self.len].iter().any(|&(_, f)| f != 0.0)
+    }
 }
 
 /// How the reference is planned.
@@ -175,7 +181,10 @@ pub struct Reference {
     /// The flux schedule the plan was flown with: coasting and touch flux, boost gap and the
     /// balance cap where it has one.
     pub schedule: FluxSchedule,
-    /// Model release delay: command to motion start [s].
+    /// How long the catching coil is driven before the reverse pulse starts, the releasing
+    /// coil still holding [s]: 0 unless the plan needs the pull (the full-load blowdown).
+    pub precharge_s: f64,
+    /// Model release delay: command to motion start, the pre-charge included [s].
     pub release_delay_s: f64,
     /// The flux loop the plan was flown with (the controller's).
     pub flux_loop: FluxLoop,
@@ -347,6 +356,9 @@ const MAX_PLANNED_FLIGHT_S: f64 = 7.5e-3;
 /// A plan that creeps asks for this much harder a landing next, than it asked and than the
 /// creep touched with [factor].
 const PLAN_CONTACT_STEP: f64 = 1.1;
+/// Pre-charges of the catching coil a capped plan that creeps is tried with, shortest first
+/// [s]. At full load (271 N at EVO) 0.5 ms flies at 0.15 m/s (lq_study on `valve_world 1500 1 2 1`).
+const PRECHARGE_STEPS_S: [f64; 6] = [0.5e-3, 1.0e-3, 1.5e-3, 2.0e-3, 2.5e-3, 3.0e-3];
 /// Hardest landing a plan asks for to fly instead of creeping [m/s].
 const MAX_PLAN_CONTACT_MPS: f64 = 1.0;
 
@@ -441,6 +453,7 @@ fn fly(
     plan: &ReferencePlan,
     schedule: &FluxSchedule,
     flux_loop: &FluxLoop,
+    precharge_s: f64,
     record: bool,
 ) -> PlanFlight {
     let from = to.opposite();
@@ -470,7 +483,7 @@ fn fly(
         let s = d * a.state.position_m;
         let speed = d * a.state.velocity_mps;
         let flux = blocked_flux_linkage(mag, gap.max(0.0), ic);
-        if a.state.current(from) <= 0.0 {
+        if a.state.current(from) <= 0.0 && a.state.time_s >= precharge_s {
             pulse = false;
         }
         let vc = if touch.is_some() {
@@ -481,9 +494,13 @@ fn fly(
             flux_loop.voltage(schedule, r, z0, s, speed, flux, ic, &pipeline)
         };
         issued.copy_within(0..FLUX_LOOP_PIPELINE, 1);
-        // The releasing coil as the controller drives it: the reverse pulse, then its current
-        // held at zero.
-        let release = if pulse {
+        // The releasing coil as the controller drives it: held through the pre-charge, then
+        // the reverse pulse, then its current held at zero.
+        let release = if a.state.time_s + 1e-12 < precharge_s {
+            let i = a.state.current(from);
+            let hold = plan.holding_current_a;
+            (r * hold + CURRENT_LAW_V_PER_A * (hold - i)).clamp(-vs, vs)
+        } else if pulse {
             -vs
         } else {
             (-CURRENT_LAW_V_PER_A * a.state.current(from)).clamp(-vs, vs)
@@ -582,34 +599,36 @@ impl Reference {
         // Bisection on the coasting flux: more flux lands harder (or at all). The flux starts
         // above the touch flux too: against a gas force the magnet must pull harder in flight
         // than it needs to hold, and the schedule then falls to the touch flux near the seat.
-        let softest = |target: f64, cap: Option<BalanceCap>| -> Result<f64, ReferenceError> {
-            let lands_too_hard = |coast: f64| match fly(
-                model,
-                to,
-                plan,
-                &schedule(coast, cap),
-                flux_loop,
-                false,
-            )
-            .0
-            {
-                Some((_, v)) => v > target,
-                None => false,
-            };
-            let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
-            if !lands_too_hard(hi) {
-                return Err(infeasible.clone());
-            }
-            for _ in 0..40 {
-                let mid = 0.5 * (lo + hi);
-                if lands_too_hard(mid) {
-                    hi = mid;
-                } else {
-                    lo = mid;
+        let softest =
+            |target: f64, cap: Option<BalanceCap>, pre: f64| -> Result<f64, ReferenceError> {
+                let lands_too_hard = |coast: f64| match fly(
+                    model,
+                    to,
+                    plan,
+                    &schedule(coast, cap),
+                    flux_loop,
+                    pre,
+                    false,
+                )
+                .0
+                {
+                    Some((_, v)) => v > target,
+                    None => false,
+                };
+                let (mut lo, mut hi) = (0.0_f64, MAX_COAST_OVER_TOUCH * touch_wb);
+                if !lands_too_hard(hi) {
+                    return Err(infeasible.clone());
                 }
-            }
-            Ok(hi)
-        };
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    if lands_too_hard(mid) {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                Ok(hi)
+            };
         // The softest landing that is still a flight. Against a gas force the contact velocity
         // asked for may lie past the edge where the model stalls just off the seat: the plan
         // found there creeps in over many milliseconds (20 ms against the engine's blowdown),
@@ -622,28 +641,52 @@ impl Reference {
         // (it would creep) touches fast either way, and then needs the touch flux to hold
         // through the rebound: a capped plan that creeps at the speed asked is searched again
         // without the cap (`None` here), before any harder landing.
-        let search =
-            |cap: Option<BalanceCap>| -> Result<Option<(f64, PlanFlight)>, ReferenceError> {
-                let mut target = plan.contact_velocity_mps;
-                loop {
-                    let coast = softest(target, cap)?;
-                    let flight = fly(model, to, plan, &schedule(coast, cap), flux_loop, true);
-                    match flight.0 {
-                        Some((t, v))
-                            if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS =>
-                        {
-                            if cap.is_some() {
-                                return Ok(None);
-                            }
-                            target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
+        //
+        // Before that, the capped plan is searched again with the catching coil pre-charged
+        // (`PRECHARGE_STEPS_S`, the shortest that flies): against the full-load blowdown the
+        // supply cannot raise the catching current fast enough within the flight alone (its
+        // inductance at the far gap is about 65 mH), so even at full voltage from the command
+        // the model only just reaches the seat's stall edge and is then pulled in hard. The
+        // coil's current built up while the valve is still held gives the pull the flight
+        // needs, and the cap then lands it as softly as asked.
+        let search = |cap: Option<BalanceCap>,
+                      pre: f64|
+         -> Result<Option<(f64, PlanFlight)>, ReferenceError> {
+            let mut target = plan.contact_velocity_mps;
+            loop {
+                let coast = softest(target, cap, pre)?;
+                let flight = fly(model, to, plan, &schedule(coast, cap), flux_loop, pre, true);
+                match flight.0 {
+                    Some((t, v)) if t > MAX_PLANNED_FLIGHT_S && target < MAX_PLAN_CONTACT_MPS => {
+                        if cap.is_some() {
+                            return Ok(None);
                         }
-                        _ => return Ok(Some((coast, flight))),
+                        target = (target * PLAN_CONTACT_STEP).max(v * PLAN_CONTACT_STEP);
                     }
+                    _ => return Ok(Some((coast, flight))),
                 }
-            };
-        let (cap, (coast, (touch, depart, trace))) = match search(cap)? {
-            Some(found) => (cap, found),
-            None => (None, search(None)?.ok_or_else(|| infeasible.clone())?),
+            }
+        };
+        let (cap, precharge_s, (coast, (touch, depart, trace))) = match search(cap, 0.0)? {
+            Some(found) => (cap, 0.0, found),
+            None => {
+                let precharged = cap.and_then(|_| {
+                    PRECHARGE_STEPS_S
+                        .iter()
+                        .find_map(|&pre| match search(cap, pre) {
+                            Ok(Some(found)) => Some((cap, pre, found)),
+                            _ => None,
+                        })
+                });
+                match precharged {
+                    Some(found) => found,
+                    None => (
+                        None,
+                        0.0,
+                        search(None, 0.0)?.ok_or_else(|| infeasible.clone())?,
+                    ),
+                }
+            }
         };
         let (t_touch, v_touch) = touch.ok_or(infeasible)?;
         let release_delay_s = depart.ok_or(ReferenceError::NoRelease {
@@ -682,6 +725,7 @@ impl Reference {
             contact_velocity_mps: v_touch,
             transition_s: t_touch,
             schedule: schedule(coast, cap),
+            precharge_s,
             release_delay_s,
             flux_loop: *flux_loop,
         })
@@ -702,7 +746,15 @@ impl Reference {
         // The model flown with the whole schedule raised by a small offset.
         let delta = 2e-3;
         let raised = self.schedule.raised(delta);
-        let (_, _, trace) = fly(model, self.to, plan, &raised, &self.flux_loop, true);
+        let (_, _, trace) = fly(
+            model,
+            self.to,
+            plan,
+            &raised,
+            &self.flux_loop,
+            self.precharge_s,
+            true,
+        );
         // The approach speed the position sensor would see, planned and raised, fitted the
         // same way as in flight (samples at the controller's rate).
         let band_speed = |samples: &mut dyn Iterator<Item = (f64, f64)>| {

@@ -47,6 +47,12 @@ pub struct LqSettings {
     pub near: LqWeights,
     /// Catching-coil gap below which the near gains apply [m].
     pub switch_gap_m: f64,
+    /// The switch gap of an opening planned against a gas force [m]. Its plan reaches the seat
+    /// on a knife edge: the magnet pulls nearly as hard as the springs and the gas push back
+    /// over the last millimetre, so a few per cent of force error there (the plant's spread,
+    /// the blowdown it meets) turns into a landing several times harder than planned, unless
+    /// the speed is fed back from farther out.
+    pub gas_switch_gap_m: f64,
     /// Mid-stroke marks at -/+ this position (travel frame) between which the flight's pace is
     /// timed [m].
     pub pace_mark_m: f64,
@@ -100,6 +106,7 @@ impl Default for LqSettings {
                 voltage_v: 100.0,
             },
             switch_gap_m: 0.5e-3,
+            gas_switch_gap_m: 1.0e-3,
             pace_mark_m: 2.0e-3,
             capture_velocity_mps: 0.2,
             capture_gap_m: 1.0e-3,
@@ -196,6 +203,9 @@ pub struct DirectionDesign {
     pub learning: LearningGrid,
     pub far: LqGains,
     pub near: LqGains,
+    /// Catching-coil gap below which the near gains apply [m]: the settings' switch gap, or
+    /// their gas switch gap for an opening planned against a gas force.
+    pub switch_gap_m: f64,
 }
 
 /// The design of an LQ controller for one model: both directions. Shared between controllers
@@ -223,23 +233,30 @@ impl LqDesign {
         command_delay_s: f64,
     ) -> Result<Self, DesignError> {
         let dt = 1.0 / sample_hz;
-        let first_loop = FluxLoop {
-            dt_s: dt,
-            delay_samples: ((command_delay_s * sample_hz).round() as usize).min(FLUX_LOOP_PIPELINE),
-            far_gain_v_per_wb: 0.5 / dt,
-            near_gain_v_per_wb: 0.5 / dt,
-            switch_gap_m: settings.switch_gap_m,
-            boost_voltage_v: settings.plan.boost_voltage_v,
-            supply_v: model.driver.supply_v,
-        };
         let one = |to: Seat| -> Result<DirectionDesign, DesignError> {
+            let switch_gap_m = match to {
+                Seat::Lower if settings.plan.opening_gas.expects_force() => {
+                    settings.gas_switch_gap_m
+                }
+                _ => settings.switch_gap_m,
+            };
+            let first_loop = FluxLoop {
+                dt_s: dt,
+                delay_samples: ((command_delay_s * sample_hz).round() as usize)
+                    .min(FLUX_LOOP_PIPELINE),
+                far_gain_v_per_wb: 0.5 / dt,
+                near_gain_v_per_wb: 0.5 / dt,
+                switch_gap_m,
+                boost_voltage_v: settings.plan.boost_voltage_v,
+                supply_v: model.driver.supply_v,
+            };
             // Two passes: a plan flown with a plain flux loop gives the operating points of the
             // Riccati designs; the final plan is flown with the designed flux gains, which the
             // controller then runs.
             let plan = settings.plan.towards(to);
             let first = Reference::plan(model, to, &plan, &first_loop)
                 .map_err(|source| DesignError::Reference { to, source })?;
-            let (far, near) = Self::gains(model, to, &settings, &first, dt)?;
+            let (far, near) = Self::gains(model, to, &settings, &first, switch_gap_m, dt)?;
             let flux_loop = FluxLoop {
                 far_gain_v_per_wb: far.k[2],
                 near_gain_v_per_wb: near.k[2],
@@ -259,6 +276,7 @@ impl LqDesign {
                 reference,
                 far,
                 near,
+                switch_gap_m,
             })
         };
         Ok(Self {
@@ -274,6 +292,7 @@ impl LqDesign {
         to: Seat,
         settings: &LqSettings,
         reference: &Reference,
+        switch_gap_m: f64,
         dt: f64,
     ) -> Result<(LqGains, LqGains), DesignError> {
         let z0 = model.mechanical.half_travel_m;
@@ -297,18 +316,13 @@ impl LqDesign {
                 source,
             }
         })?;
-        let near = lq::design(
-            model,
-            to,
-            &at_gap(0.5 * settings.switch_gap_m),
-            &settings.near,
-            dt,
-        )
-        .map_err(|source| DesignError::Lq {
-            to,
-            stage: "near",
-            source,
-        })?;
+        let near = lq::design(model, to, &at_gap(0.5 * switch_gap_m), &settings.near, dt).map_err(
+            |source| DesignError::Lq {
+                to,
+                stage: "near",
+                source,
+            },
+        )?;
         Ok((far, near))
     }
 
@@ -512,6 +526,9 @@ pub struct ValveController {
     phase: Phase,
     current_loop: CurrentLoop,
     pulse_active: bool,
+    /// When the reverse pulse starts: at the command, or after the plan's pre-charge of the
+    /// catching coil (the releasing coil holding until then).
+    pulse_from_s: f64,
     /// Whether the position sensor has shown the armature leaving (LQ flights start at the
     /// command, before that).
     motion_seen: bool,
@@ -582,6 +599,7 @@ impl ValveController {
             phase: Phase::Holding { seat },
             current_loop: CurrentLoop::new(model.magnet.resistance_ohm, model.driver.supply_v),
             pulse_active: false,
+            pulse_from_s: 0.0,
             motion_seen: false,
             pace: Pace::default(),
             learned: LearnedTable::default(),
@@ -691,6 +709,7 @@ impl ValveController {
                             command_s: m.time_s,
                         };
                         self.pulse_active = true;
+                        self.pulse_from_s = m.time_s;
                         self.observer
                             .reset(seat, m.current_upper_a, m.current_lower_a);
                         self.log = TransitionLog {
@@ -699,7 +718,12 @@ impl ValveController {
                         };
                         if self.design.is_some() {
                             // The LQ reference starts at the command: the catching coil builds
-                            // flux before the sensor can see the motion.
+                            // flux before the sensor can see the motion (and before the pulse,
+                            // if the plan pre-charges it).
+                            if let Some(design) = &self.design {
+                                self.pulse_from_s +=
+                                    design.direction(seat.opposite()).reference.precharge_s;
+                            }
                             self.phase = Phase::Flight {
                                 to: seat.opposite(),
                                 motion_start_s: m.time_s,
@@ -732,12 +756,12 @@ impl ValveController {
                     .step(self.config.holding_current_a, m.current(seat), dt);
                 CoilCommand::default().with(seat, v)
             }
-            Phase::Releasing { from, command_s } => {
+            Phase::Releasing { from, .. } => {
                 // Reverse pulse until the holding current is gone: the flux that holds the
                 // armature falls at the full supply voltage instead of through the resistance.
                 if self.pulse_active && m.current(from) <= 0.0 {
                     self.pulse_active = false;
-                    self.log.pulse_s = m.time_s - command_s;
+                    self.log.pulse_s = m.time_s - self.pulse_from_s;
                 }
                 let off_seat = z0 - from.direction() * m.position_m;
                 if off_seat > self.config.motion_threshold_m {
@@ -751,16 +775,16 @@ impl ValveController {
                     self.landing_count = 0;
                     return self.control(m);
                 }
-                let release_v = self.release_voltage(m.current(from), vs);
+                let release_v = self.release_voltage(m.time_s, m.current(from), vs);
                 CoilCommand::default().with(from, release_v)
             }
             Phase::Flight { to, motion_start_s } => {
                 let from = to.opposite();
                 if self.pulse_active && m.current(from) <= 0.0 {
                     self.pulse_active = false;
-                    self.log.pulse_s = m.time_s - self.log.command_s;
+                    self.log.pulse_s = m.time_s - self.pulse_from_s;
                 }
-                let release_v = self.release_voltage(m.current(from), vs);
+                let release_v = self.release_voltage(m.time_s, m.current(from), vs);
                 let tau = m.time_s - motion_start_s;
                 if !self.motion_seen
                     && z0 + to.direction() * m.position_m > self.config.motion_threshold_m
@@ -920,7 +944,7 @@ impl ValveController {
         let v_hat = d * est.velocity_mps;
         let i_hat = est.current(to);
         let gap_hat = z0 - s_hat;
-        let near = gap_hat < settings.switch_gap_m;
+        let near = gap_hat < dir.switch_gap_m;
         let gains = if near { &dir.near } else { &dir.far };
         // Once the sensor has seen the motion, everything is looked up by position: a plant
         // that swings faster or slower than the model meets the same flux at the same place.
@@ -1103,9 +1127,14 @@ impl ValveController {
     /// The releasing coil's voltage: the reverse pulse while it lasts, then a current loop at
     /// zero: the pulse ends a computation delay late and leaves a small negative current, which
     /// would go on pulling the armature back (the force does not care about the sign) and decay
-    /// only through the leakage inductance.
-    fn release_voltage(&self, current: f64, vs: f64) -> f64 {
-        if self.pulse_active {
+    /// only through the leakage inductance. Before the pulse starts (a pre-charge), the holding
+    /// loop goes on.
+    fn release_voltage(&mut self, now_s: f64, current: f64, vs: f64) -> f64 {
+        if now_s + 1e-12 < self.pulse_from_s {
+            let dt = self.dt();
+            self.current_loop
+                .step(self.config.holding_current_a, current, dt)
+        } else if self.pulse_active {
             -vs
         } else {
             self.current_law(0.0, current)

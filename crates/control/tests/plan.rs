@@ -137,3 +137,79 @@ fn the_openings_may_be_planned_softer_than_the_closings() {
     // A softer landing takes longer.
     assert!(opening.transition_s > closing.transition_s);
 }
+
+/// The I4's exhaust blowdown at 1500 rpm and full load as the scheduler hands it to the
+/// controller ([lift m, force N]; 271 N at EVO: `valve_world 1500 1 2 1`, its `model_gas`).
+fn full_load_blowdown() -> GasBelief {
+    let points = [
+        (0.0, 270.93),
+        (1.143e-3, 259.48),
+        (2.286e-3, 238.25),
+        (3.429e-3, 210.84),
+        (4.571e-3, 178.90),
+        (5.714e-3, 143.42),
+        (6.857e-3, 104.27),
+        (8.0e-3, 0.0),
+    ];
+    GasBelief::from_points(&points).unwrap()
+}
+
+#[test]
+fn against_the_full_load_blowdown_the_catching_coil_is_pre_charged() {
+    let asked = LqSettings::default().plan.contact_velocity_mps;
+    let full = design(full_load_blowdown());
+    let opening = &full.direction(Seat::Lower).reference;
+    // Without a pre-charge even full voltage from the command only just brings the model to
+    // the stall edge 0.7 mm off the seat, and the capped plan creeps; the shortest pre-charge
+    // that flies is taken, and the cap then lands it as asked.
+    assert!(
+        opening.precharge_s > 0.0 && opening.precharge_s <= 1.0e-3,
+        "{} s",
+        opening.precharge_s
+    );
+    assert!(opening.schedule.cap.is_some());
+    assert!(opening.transition_s < 7.5e-3, "{} s", opening.transition_s);
+    assert!(
+        (opening.contact_velocity_mps - asked).abs() < 0.02,
+        "{}",
+        opening.contact_velocity_mps
+    );
+    // The model leaves the seat after the pre-charge and the pulse.
+    assert!(opening.release_delay_s > opening.precharge_s);
+    // A plan that flies without one is not pre-charged: the load-0.6 blowdown, no gas, and
+    // this valve's closing.
+    let part = design(blowdown());
+    let plain = design(GasBelief::none());
+    for r in [
+        &part.direction(Seat::Lower).reference,
+        &plain.direction(Seat::Lower).reference,
+        &plain.direction(Seat::Upper).reference,
+        &full.direction(Seat::Upper).reference,
+    ] {
+        assert_eq!(r.precharge_s, 0.0, "{r:?}");
+    }
+    // An opening planned against gas feeds the speed back from farther out.
+    let settings = LqSettings::default();
+    assert_eq!(
+        full.direction(Seat::Lower).switch_gap_m,
+        settings.gas_switch_gap_m
+    );
+    assert_eq!(
+        part.direction(Seat::Lower).switch_gap_m,
+        settings.gas_switch_gap_m
+    );
+    assert_eq!(
+        full.direction(Seat::Upper).switch_gap_m,
+        settings.switch_gap_m
+    );
+    assert_eq!(
+        plain.direction(Seat::Lower).switch_gap_m,
+        settings.switch_gap_m
+    );
+    // A belief of zero force is no gas.
+    let zero = design(GasBelief::from_points(&[(0.0, 0.0)]).unwrap());
+    assert_eq!(
+        zero.direction(Seat::Lower).switch_gap_m,
+        settings.switch_gap_m
+    );
+}

@@ -136,7 +136,8 @@ fn exhaust_valves_open_against_the_blowdown_and_intake_valves_do_not() {
 fn exhaust_openings_capped_at_the_balance_flux_are_not_driven_into_the_seat() {
     // Against the blowdown the exhaust opening's plan coasts above its touch flux; uncapped, its
     // falling schedule pulled an armature that arrived slowly into the seat (0.477 m/s mean over
-    // these 20 cycles before the cap, 0.343 with it; docs/control.md, "Balance cap").
+    // these 20 cycles before the cap, 0.343 with it, 0.368 with the near stage from 1 mm as
+    // well; docs/control.md, "Balance cap").
     let report = run_seeded(1500.0, 0.6, 20, 1);
     let exhaust: Vec<usize> = report
         .valves
@@ -157,6 +158,30 @@ fn exhaust_openings_capped_at_the_balance_flux_are_not_driven_into_the_seat() {
         mean < 0.40,
         "exhaust openings land at {mean} m/s on average"
     );
+}
+
+#[test]
+fn at_full_load_every_exhaust_opening_lands() {
+    // The full-load blowdown (271 N at EVO) takes more of the springs' energy than a catching
+    // coil charged within the flight can put back: before the pre-charge and the near stage
+    // from 1 mm (docs/control.md, "Pre-charge"), 159 of these 1600 transitions failed: exhaust
+    // openings that touched at up to 1.2 m/s and bounced.
+    let report = run_seeded(1500.0, 1.0, 50, 1);
+    let t = &report.total;
+    assert_eq!(t.transitions, 1600, "{t:?}");
+    assert_eq!(t.failures, 0, "{t:?}");
+    assert_eq!(t.landed, t.transitions, "{t:?}");
+    for v in &report.valves {
+        if v.kind == camless_engine::ValveKind::Exhaust {
+            assert!(
+                v.gas_planned,
+                "{} flew a plan not made for its blowdown",
+                v.valve
+            );
+        }
+    }
+    let v = t.contact_velocity_mean_mps.expect("contact");
+    assert!(v < 0.3, "mean contact velocity {v} m/s");
 }
 
 #[test]
@@ -213,7 +238,8 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // the timing error p99 is within a crank degree, and each edge (at the checking lift) lies
     // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
     // asked (docs/sim.md); its bound, and the timing bound of 0.5 degrees, only catch a
-    // regression (0.250 m/s and 0.263 degrees today; 0.283 m/s before the exhaust openings'
+    // regression (0.254 m/s and 0.263 degrees today; 0.250 m/s with the near stage of the
+    // exhaust openings from 0.5 mm, 0.283 m/s before the exhaust openings'
     // balance cap, 0.328 and 0.624 degrees timed at the seat).
     let report = simulate(
         &EngineConfig::default(),
@@ -254,8 +280,9 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
     // Valve c4.ex1 (index 14, seed 1) told 5 % less blowdown than its cylinder gives: its
     // openings turn back about 0.5 mm off the open seat. The capture reaches 1 mm
     // (`LqSettings::capture_gap_m`) and, taking half the plan's speed there for a stall
-    // (`capture_fraction_of_plan`), pulls every one of them in; at the near stage's 0.5 mm
-    // none of them arrives.
+    // (`capture_fraction_of_plan`), pulls every one of them in. So does the near stage, which
+    // for an opening planned against gas starts at 1 mm (`LqSettings::gas_switch_gap_m`). With
+    // both at 0.5 mm none of them arrives.
     use camless_engine::{OperatingPoint, ValveKind};
     use camless_enginesim::{first_planned_gas, plain_world, valve_world};
     use camless_physics::Seat;
@@ -277,10 +304,12 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
     for point in told.iter_mut() {
         point.1 *= 0.95;
     }
-    let openings_that_touch = |capture_gap_m: f64| {
+    let defaults = camless_control::LqSettings::default();
+    let openings_that_touch = |capture_gap_m: f64, gas_switch_gap_m: f64| {
         let mut config = ControllerChoice::Lq.config();
         if let camless_control::ControllerKind::Lq(s) = &mut config.kind {
             s.capture_gap_m = capture_gap_m;
+            s.gas_switch_gap_m = gas_switch_gap_m;
         }
         let bench = Testbench::with_config(&world, ControllerChoice::Lq, config).expect("design");
         let mut session = bench
@@ -294,9 +323,11 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
             })
             .count()
     };
-    assert_eq!(openings_that_touch(0.5e-3), 0);
+    assert_eq!(openings_that_touch(0.5e-3, 0.5e-3), 0);
+    assert_eq!(openings_that_touch(defaults.capture_gap_m, 0.5e-3), 10);
+    assert_eq!(openings_that_touch(0.5e-3, defaults.gas_switch_gap_m), 10);
     assert_eq!(
-        openings_that_touch(camless_control::LqSettings::default().capture_gap_m),
+        openings_that_touch(defaults.capture_gap_m, defaults.gas_switch_gap_m),
         10
     );
 }

@@ -6,7 +6,8 @@
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
 //! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
-//! floor_um, floor_margin, switch_mm, near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
+//! floor_um, floor_margin, switch_mm, gas_switch_mm (the switch gap of an opening planned against
+//! gas), near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
 //! obs_i (observer current correction 1/s), self_sense_mm (self-sensing gap, 0 for none),
 //! target (learning m/s), gain (learning). `--poles` prints, along the opening plan, the poles of
 //! the catching dynamics linearised in flux coordinates, the current's change with the gap at
@@ -67,6 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "floor_um" => s.floor_gap_m = v * 1e-6,
                 "floor_margin" => s.floor_margin = *v,
                 "switch_mm" => s.switch_gap_m = v * 1e-3,
+                "gas_switch_mm" => s.gas_switch_gap_m = v * 1e-3,
                 "near_v" => s.near.velocity_mps = *v,
                 "obs_w" => s.observer.bandwidth_rad_s = *v,
                 "obs_i" => s.observer.current_correction_per_s = *v,
@@ -153,10 +155,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             std::fs::write(format!("{path}.ref.csv"), out)?;
             eprintln!(
-                "plan: contact {:.3} m/s, transition {:.3} ms, release {:.3} ms",
+                "plan: contact {:.3} m/s, transition {:.3} ms, release {:.3} ms (pre-charge {:.1} ms)",
                 r.contact_velocity_mps,
                 r.transition_s * 1e3,
-                r.release_delay_s * 1e3
+                r.release_delay_s * 1e3,
+                r.precharge_s * 1e3
             );
         }
     }
