@@ -667,9 +667,11 @@ impl Reference {
                 }
             }
         };
-        let (cap, precharge_s, (coast, (touch, depart, trace))) = match search(cap, 0.0)? {
-            Some(found) => (cap, 0.0, found),
-            None => {
+        // A capped plan that finds no coasting flux at all (the gas takes more than the coil
+        // charged within the flight can put back) is tried pre-charged too.
+        let (cap, precharge_s, (coast, (touch, depart, trace))) = match search(cap, 0.0) {
+            Ok(Some(found)) => (cap, 0.0, found),
+            unprecharged => {
                 let precharged = cap.and_then(|_| {
                     PRECHARGE_STEPS_S
                         .iter()
@@ -678,9 +680,10 @@ impl Reference {
                             _ => None,
                         })
                 });
-                match precharged {
-                    Some(found) => found,
-                    None => (
+                match (precharged, unprecharged) {
+                    (Some(found), _) => found,
+                    (None, Err(e)) => return Err(e),
+                    (None, Ok(_)) => (
                         None,
                         0.0,
                         search(None, 0.0)?.ok_or_else(|| infeasible.clone())?,
