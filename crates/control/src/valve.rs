@@ -780,7 +780,10 @@ impl ValveController {
             }
             Phase::Flight { to, motion_start_s } => {
                 let from = to.opposite();
-                if self.pulse_active && m.current(from) <= 0.0 {
+                if self.pulse_active
+                    && m.time_s + 1e-12 >= self.pulse_from_s
+                    && m.current(from) <= 0.0
+                {
                     self.pulse_active = false;
                     self.log.pulse_s = m.time_s - self.pulse_from_s;
                 }
