@@ -300,6 +300,9 @@ pub struct ValveReport {
     /// The controller planned its catch for this blowdown (false for intake valves, and for an
     /// exhaust valve whose blowdown no catching plan can make up: it flies the ordinary plan).
     pub gas_planned: bool,
+    /// How long its openings drive the catching coil before the reverse pulse [ms]: 0 unless
+    /// the plan needs it (the full-load blowdown; docs/control.md, "Pre-charge").
+    pub opening_precharge_ms: f64,
     pub learned: LearnedTiming,
     #[serde(flatten)]
     pub figures: Figures,
@@ -482,6 +485,16 @@ pub fn simulate_speed(
     // The first failure in valve order, whichever thread met it first.
     let designs: Vec<(usize, Testbench, bool)> = designed.into_iter().collect::<Result<_, _>>()?;
     let gas_planned: Vec<bool> = (0..n).map(|k| designs[design_of[k]].2).collect();
+    let opening_precharge_ms: Vec<f64> = (0..n)
+        .map(|k| {
+            designs[design_of[k]].1.lq_design().map_or(0.0, |d| {
+                d.direction(camless_physics::Seat::Lower)
+                    .reference
+                    .precharge_s
+                    * 1e3
+            })
+        })
+        .collect();
 
     let window_s = scenario.transition.window_ms * 1e-3;
     let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
@@ -593,6 +606,7 @@ pub fn simulate_speed(
             closed_at_end,
             gas_force_at_open_n: gas_at_open[k],
             gas_planned: gas_planned[k],
+            opening_precharge_ms: opening_precharge_ms[k],
             learned,
             figures: Figures::of(&refs, &counts),
         });

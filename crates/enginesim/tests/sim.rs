@@ -129,6 +129,8 @@ fn exhaust_valves_open_against_the_blowdown_and_intake_valves_do_not() {
             camless_engine::ValveKind::Exhaust => assert!(v.gas_force_at_open_n > 50.0),
             camless_engine::ValveKind::Intake => assert_eq!(v.gas_force_at_open_n, 0.0),
         }
+        // At load 0.6 every plan flies without a pre-charge.
+        assert_eq!(v.opening_precharge_ms, 0.0, "{}", v.valve);
     }
 }
 
@@ -172,12 +174,16 @@ fn at_full_load_every_exhaust_opening_lands() {
     assert_eq!(t.failures, 0, "{t:?}");
     assert_eq!(t.landed, t.transitions, "{t:?}");
     for v in &report.valves {
-        if v.kind == camless_engine::ValveKind::Exhaust {
-            assert!(
-                v.gas_planned,
-                "{} flew a plan not made for its blowdown",
-                v.valve
-            );
+        match v.kind {
+            camless_engine::ValveKind::Exhaust => {
+                assert!(
+                    v.gas_planned,
+                    "{} flew a plan not made for its blowdown",
+                    v.valve
+                );
+                assert!(v.opening_precharge_ms > 0.0, "{} not pre-charged", v.valve);
+            }
+            camless_engine::ValveKind::Intake => assert_eq!(v.opening_precharge_ms, 0.0),
         }
     }
     let v = t.contact_velocity_mean_mps.expect("contact");

@@ -191,6 +191,11 @@ impl<'a> Testbench<'a> {
         })
     }
 
+    /// The LQ design the controllers share (None for open loop).
+    pub fn lq_design(&self) -> Option<&LqDesign> {
+        self.design.as_deref()
+    }
+
     /// A controller of this kind holding on `seat`.
     fn controller_on(&self, seat: Seat) -> Result<ValveController, RunError> {
         Ok(match &self.design {
