@@ -36,7 +36,7 @@ pub struct ObserverGains {
 
 /// Self-sensing: near a pole face the coil's current says where the armature is better than the
 /// position sensor does. At a known flux (the observer integrates the applied voltage) the
-/// current grows with the air gap, i = lambda (k2 + x) / (2 k1) below the saturation onset: at
+/// current grows with the air gap, i = lambda / (k1 / (k2 + x) - k3) below the saturation onset: at
 /// the plan's flux by 1.8 mA per micrometre at 0.5 mm and 5-7 over the last 0.1 mm, so the
 /// current sensor's 10 mA of noise are 5.5 um of position at 0.5 mm and 1.4-2.0 um over the last
 /// 0.1 mm, against the position sensor's 5 um (`lq_study --poles`, docs/control.md).

@@ -394,6 +394,21 @@ pub struct FluxLoop {
 /// pulse, the start-up and recovery pulls), in the plan and in the controller alike.
 pub const CURRENT_LAW_V_PER_A: f64 = 400.0;
 
+/// The proportional coil-current law, r i_ref + k (i_ref - i) within the supply: the coil
+/// reaches the target as fast as the supply allows (the law saturates until it is close). The
+/// plan's flight and the controller drive the releasing coil, the start-up and the recovery
+/// with it.
+#[inline]
+pub fn current_law_voltage(
+    resistance_ohm: f64,
+    supply_v: f64,
+    target_a: f64,
+    measured_a: f64,
+) -> f64 {
+    (resistance_ohm * target_a + CURRENT_LAW_V_PER_A * (target_a - measured_a))
+        .clamp(-supply_v, supply_v)
+}
+
 /// Commands the flux loop keeps for its pipeline (the computation delay).
 pub const FLUX_LOOP_PIPELINE: usize = 4;
 
@@ -483,7 +498,8 @@ fn fly(
         let s = d * a.state.position_m;
         let speed = d * a.state.velocity_mps;
         let flux = blocked_flux_linkage(mag, gap.max(0.0), ic);
-        if a.state.current(from) <= 0.0 && a.state.time_s >= precharge_s {
+        let precharging = a.state.time_s + 1e-12 < precharge_s;
+        if a.state.current(from) <= 0.0 && !precharging {
             pulse = false;
         }
         let vc = if touch.is_some() {
@@ -496,14 +512,13 @@ fn fly(
         issued.copy_within(0..FLUX_LOOP_PIPELINE, 1);
         // The releasing coil as the controller drives it: held through the pre-charge, then
         // the reverse pulse, then its current held at zero.
-        let release = if a.state.time_s + 1e-12 < precharge_s {
-            let i = a.state.current(from);
-            let hold = plan.holding_current_a;
-            (r * hold + CURRENT_LAW_V_PER_A * (hold - i)).clamp(-vs, vs)
+        let i_release = a.state.current(from);
+        let release = if precharging {
+            current_law_voltage(r, vs, plan.holding_current_a, i_release)
         } else if pulse {
             -vs
         } else {
-            (-CURRENT_LAW_V_PER_A * a.state.current(from)).clamp(-vs, vs)
+            current_law_voltage(r, vs, 0.0, i_release)
         };
         issued[0] = (vc, release);
         let (v_catch, v_release) = issued[flux_loop.delay_samples.min(FLUX_LOOP_PIPELINE)];
@@ -645,7 +660,7 @@ impl Reference {
         // Before that, the capped plan is searched again with the catching coil pre-charged
         // (`PRECHARGE_STEPS_S`, the shortest that flies): against the full-load blowdown the
         // supply cannot raise the catching current fast enough within the flight alone (its
-        // inductance at the far gap is about 65 mH), so even at full voltage from the command
+        // inductance at the far gap, k1 / (k2 + 8 mm) - k3, is 65 mH), so even at full voltage from the command
         // the model only just reaches the seat's stall edge and is then pulled in hard. The
         // coil's current built up while the valve is still held gives the pull the flight
         // needs, and the cap then lands it as softly as asked.

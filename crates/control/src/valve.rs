@@ -6,7 +6,7 @@ use crate::learning::{ApproachFit, ErrorSampler, LearnedTable, LearningGrid, MAX
 use crate::lq::{self, LqError, LqGains, LqWeights, OperatingPoint};
 use crate::observer::{Observer, ObserverGains};
 use crate::reference::{
-    FluxLoop, Reference, ReferenceError, ReferencePlan, CURRENT_LAW_V_PER_A, FLUX_LOOP_PIPELINE,
+    current_law_voltage, FluxLoop, Reference, ReferenceError, ReferencePlan, FLUX_LOOP_PIPELINE,
 };
 use crate::{CoilCommand, Measurement, Seat};
 use camless_physics::ActuatorParams;
@@ -709,7 +709,13 @@ impl ValveController {
                             command_s: m.time_s,
                         };
                         self.pulse_active = true;
-                        self.pulse_from_s = m.time_s;
+                        // The LQ reference starts at the command: the catching coil builds
+                        // flux before the sensor can see the motion, and before the pulse if
+                        // the plan pre-charges it.
+                        self.pulse_from_s = m.time_s
+                            + self.design.as_ref().map_or(0.0, |d| {
+                                d.direction(seat.opposite()).reference.precharge_s
+                            });
                         self.observer
                             .reset(seat, m.current_upper_a, m.current_lower_a);
                         self.log = TransitionLog {
@@ -717,13 +723,6 @@ impl ValveController {
                             ..TransitionLog::default()
                         };
                         if self.design.is_some() {
-                            // The LQ reference starts at the command: the catching coil builds
-                            // flux before the sensor can see the motion (and before the pulse,
-                            // if the plan pre-charges it).
-                            if let Some(design) = &self.design {
-                                self.pulse_from_s +=
-                                    design.direction(seat.opposite()).reference.precharge_s;
-                            }
                             self.phase = Phase::Flight {
                                 to: seat.opposite(),
                                 motion_start_s: m.time_s,
@@ -780,10 +779,7 @@ impl ValveController {
             }
             Phase::Flight { to, motion_start_s } => {
                 let from = to.opposite();
-                if self.pulse_active
-                    && m.time_s + 1e-12 >= self.pulse_from_s
-                    && m.current(from) <= 0.0
-                {
+                if self.pulse_active && !self.precharging(m.time_s) && m.current(from) <= 0.0 {
                     self.pulse_active = false;
                     self.log.pulse_s = m.time_s - self.pulse_from_s;
                 }
@@ -1133,7 +1129,7 @@ impl ValveController {
     /// only through the leakage inductance. Before the pulse starts (a pre-charge), the holding
     /// loop goes on.
     fn release_voltage(&mut self, now_s: f64, current: f64, vs: f64) -> f64 {
-        if now_s + 1e-12 < self.pulse_from_s {
+        if self.precharging(now_s) {
             let dt = self.dt();
             self.current_loop
                 .step(self.config.holding_current_a, current, dt)
@@ -1144,13 +1140,19 @@ impl ValveController {
         }
     }
 
-    /// A proportional coil-current law, r i_ref + k (i_ref - i), within the supply: the coil
-    /// reaches the target as fast as the supply allows (the loop saturates until it is close).
+    /// [`current_law_voltage`] with this controller's model.
     fn current_law(&self, target_a: f64, measured_a: f64) -> f64 {
-        let vs = self.model.driver.supply_v;
-        (self.model.magnet.resistance_ohm * target_a
-            + CURRENT_LAW_V_PER_A * (target_a - measured_a))
-            .clamp(-vs, vs)
+        current_law_voltage(
+            self.model.magnet.resistance_ohm,
+            self.model.driver.supply_v,
+            target_a,
+            measured_a,
+        )
+    }
+
+    /// Whether the plan's pre-charge is still on at `now_s` (the reverse pulse waits for it).
+    fn precharging(&self, now_s: f64) -> bool {
+        now_s + 1e-12 < self.pulse_from_s
     }
 
     /// Counts the samples the armature is measured off `seat` by more than the lost distance;

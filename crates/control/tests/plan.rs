@@ -8,20 +8,22 @@ use camless_control::reference::GasBelief;
 use camless_control::{LqDesign, LqSettings, Seat};
 use camless_physics::ActuatorParams;
 
-/// The I4's exhaust blowdown at 1500 rpm and load 0.6 as the scheduler hands it to the
-/// controller ([lift m, force N], times `BLOWDOWN_PLAN_MARGIN` 1.1).
-fn blowdown() -> GasBelief {
-    let points = [
-        (0.0, 203.2),
-        (1.143e-3, 194.6),
-        (2.286e-3, 178.7),
-        (3.429e-3, 158.1),
-        (4.571e-3, 134.2),
-        (5.714e-3, 107.6),
-        (6.857e-3, 78.2),
-        (8.0e-3, 0.0),
-    ];
+/// The lifts of the scheduler's blowdown profiles as the engine hands them to the controller
+/// [m]: eight points over the 8 mm travel.
+const PROFILE_LIFTS_M: [f64; 8] = [
+    0.0, 1.143e-3, 2.286e-3, 3.429e-3, 4.571e-3, 5.714e-3, 6.857e-3, 8.0e-3,
+];
+
+/// A blowdown profile: `forces_n` [N] at [`PROFILE_LIFTS_M`].
+fn profile(forces_n: [f64; 8]) -> GasBelief {
+    let points: Vec<(f64, f64)> = PROFILE_LIFTS_M.into_iter().zip(forces_n).collect();
     GasBelief::from_points(&points).unwrap()
+}
+
+/// The I4's exhaust blowdown at 1500 rpm and load 0.6 as the scheduler hands it to the
+/// controller (times `BLOWDOWN_PLAN_MARGIN` 1.1).
+fn blowdown() -> GasBelief {
+    profile([203.2, 194.6, 178.7, 158.1, 134.2, 107.6, 78.2, 0.0])
 }
 
 fn design(gas: GasBelief) -> LqDesign {
@@ -139,19 +141,9 @@ fn the_openings_may_be_planned_softer_than_the_closings() {
 }
 
 /// The I4's exhaust blowdown at 1500 rpm and full load as the scheduler hands it to the
-/// controller ([lift m, force N]; 271 N at EVO: `valve_world 1500 1 2 1`, its `model_gas`).
+/// controller (271 N at EVO: `valve_world 1500 1 2 1`, its `model_gas`).
 fn full_load_blowdown() -> GasBelief {
-    let points = [
-        (0.0, 270.93),
-        (1.143e-3, 259.48),
-        (2.286e-3, 238.25),
-        (3.429e-3, 210.84),
-        (4.571e-3, 178.90),
-        (5.714e-3, 143.42),
-        (6.857e-3, 104.27),
-        (8.0e-3, 0.0),
-    ];
-    GasBelief::from_points(&points).unwrap()
+    profile([270.93, 259.48, 238.25, 210.84, 178.90, 143.42, 104.27, 0.0])
 }
 
 #[test]

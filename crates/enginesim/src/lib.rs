@@ -484,17 +484,18 @@ pub fn simulate_speed(
         .collect();
     // The first failure in valve order, whichever thread met it first.
     let designs: Vec<(usize, Testbench, bool)> = designed.into_iter().collect::<Result<_, _>>()?;
-    let gas_planned: Vec<bool> = (0..n).map(|k| designs[design_of[k]].2).collect();
-    let opening_precharge_ms: Vec<f64> = (0..n)
+    // Per valve: whether its design planned for its blowdown, and its openings' pre-charge.
+    let (gas_planned, opening_precharge_ms): (Vec<bool>, Vec<f64>) = (0..n)
         .map(|k| {
-            designs[design_of[k]].1.lq_design().map_or(0.0, |d| {
+            let (_, bench, planned) = &designs[design_of[k]];
+            let precharge_s = bench.lq_design().map_or(0.0, |d| {
                 d.direction(camless_physics::Seat::Lower)
                     .reference
                     .precharge_s
-                    * 1e3
-            })
+            });
+            (*planned, precharge_s * 1e3)
         })
-        .collect();
+        .unzip();
 
     let window_s = scenario.transition.window_ms * 1e-3;
     let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
