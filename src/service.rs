@@ -768,6 +768,9 @@ fn print_status(
 
 fn print_summary(out: &mut impl Write, r: &ServiceReport) -> std::io::Result<()> {
     let f = &r.total;
+    // What the scheduler found infeasible, degraded, skipped or load-limited: a cylinder it
+    // closed has no transitions to show in the table.
+    writeln!(out, "scheduler: {}", r.scheduler)?;
     writeln!(
         out,
         "{}, {} rpm, load {}, {} clock, {} cycles, seed {}, controller {}: {} transitions, {} missing, {} lost messages, {} missed deadlines, {} restarts; contact velocity mean {} m/s, timing |err| p99 {} deg; {:.3} engine-s in {:.3} s ({:.2}x real time)",

@@ -11,7 +11,7 @@ use crate::params::ParamSource;
 use crate::usage;
 use crate::valve::{check_plot_path, print_json};
 use anyhow::Context;
-use camless_engine::{Crank, SpeedProfile, SpeedRange, ValveKind};
+use camless_engine::{Blowdown, Crank, SpeedProfile, SpeedRange, ValveKind};
 use camless_engine::{Degrade, EngineConfig, Infeasible, ValveTiming, DEFAULT_I4_TOML};
 use camless_enginesim::{
     simulate_speed, EventRecord, Figures, LiftTrace, SimOptions, SimReport, TraceOptions,
@@ -664,8 +664,8 @@ fn print_table(out: &mut impl Write, report: &SimReport) -> std::io::Result<()> 
             "engine",
             t,
             &format!(
-                "  ({} of {} transitions landed, {} degraded, {} skipped, {} clearance flags)",
-                t.landed, t.transitions, t.degraded, t.skipped, t.clearance_flags
+                "  ({} of {} transitions landed, {} degraded, {} skipped, {} at a limited load, {} clearance flags)",
+                t.landed, t.transitions, t.degraded, t.skipped, t.load_limited, t.clearance_flags
             )
         )
     )
@@ -909,18 +909,29 @@ fn run_sweep(
         }
     }
     // The rule as the scheduler applied it (the timing it plans with is the default one,
-    // as in `camless_enginesim::simulate`).
+    // as in `camless_enginesim::simulate`), against the blowdown at the base EVO of the most
+    // loaded cylinder.
     let timing = ValveTiming::default();
     let dwell_s = config.strategy.min_dwell_ms * 1e-3;
+    let cylinder_load = config
+        .cylinder_loads(r0.load)
+        .into_iter()
+        .fold(0.0, f64::max);
+    let blowdown_n =
+        Blowdown::at_evo(config, cylinder_load, config.timing.evo_deg).force_at_evo_n();
     writeln!(
         out,
-        "scheduler: an event shorter than its opening + T + r + dwell at the speed is infeasible, {:.2} ms intake and {:.2} ms exhaust (T {:.2} ms and an intake opening the same, an exhaust opening {:.2} ms against the blowdown, r {:.2} ms, dwell {:.2} ms); the engine's degradation rule:",
-        timing.min_event_s(ValveKind::Intake, dwell_s) * 1e3,
-        timing.min_event_s(ValveKind::Exhaust, dwell_s) * 1e3,
+        "scheduler: an event shorter than its opening + T + r + dwell at the speed is infeasible, {:.2} ms intake and {:.2} ms exhaust (T {:.2} ms and an intake opening the same, an exhaust opening {:.2} ms against the {:.0} N of blowdown at the base EVO, {:.2} ms + {:.1} us/N, r {:.2} ms, dwell {:.2} ms); no exhaust event is placed against more than {:.0} N of blowdown; the engine's degradation rule:",
+        timing.min_event_s(ValveKind::Intake, dwell_s, 0.0) * 1e3,
+        timing.min_event_s(ValveKind::Exhaust, dwell_s, blowdown_n) * 1e3,
         timing.transition_s * 1e3,
+        timing.opening_s(ValveKind::Exhaust, blowdown_n) * 1e3,
+        blowdown_n,
         timing.exhaust_opening_s * 1e3,
+        timing.exhaust_opening_s_per_n * 1e6,
         timing.release_delay_s * 1e3,
-        dwell_s * 1e3
+        dwell_s * 1e3,
+        timing.max_blowdown_n
     )?;
     for kind in [ValveKind::Intake, ValveKind::Exhaust] {
         let (i, d, s) = reports.iter().fold((0, 0, 0), |acc, r| {
@@ -963,9 +974,9 @@ fn percent(num: u64, den: u64) -> f64 {
 }
 
 fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Result<()> {
-    let line = |cols: [&str; 13]| {
+    let line = |cols: [&str; 14]| {
         format!(
-            "{:>7} {:>6} {:>10} {:>9} {:>8} {:>7} {:>9} {:>13} {:>6} {:>8} {:>8} {:>9} {:>8}",
+            "{:>7} {:>6} {:>10} {:>9} {:>8} {:>7} {:>7} {:>9} {:>13} {:>6} {:>8} {:>8} {:>9} {:>8}",
             cols[0],
             cols[1],
             cols[2],
@@ -978,7 +989,8 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
             cols[9],
             cols[10],
             cols[11],
-            cols[12]
+            cols[12],
+            cols[13]
         )
     };
     writeln!(
@@ -991,6 +1003,7 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
             "(in/ex)",
             "degraded",
             "skipped",
+            "limited",
             "clearance",
             "landed/trans",
             "fail",
@@ -1003,7 +1016,7 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
     writeln!(
         out,
         "{}",
-        line(["", "", "", "", "", "", "", "", "", "[m/s]", "[m/s]", "[deg]", "[J]"])
+        line(["", "", "", "", "", "", "", "", "", "", "[m/s]", "[m/s]", "[deg]", "[J]"])
     )?;
     for r in reports {
         let t = &r.total;
@@ -1019,6 +1032,7 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
                 &format!("{inf_in}/{inf_ex}"),
                 &t.degraded.to_string(),
                 &t.skipped.to_string(),
+                &t.load_limited.to_string(),
                 &t.clearance_flags.to_string(),
                 &format!("{}/{}", t.landed, t.transitions),
                 &t.failures.to_string(),

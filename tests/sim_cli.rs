@@ -195,7 +195,7 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
     let o = camless(&[
         "sim",
         "--rpm-sweep",
-        "1500:6000:4500",
+        "1500:4500:3000",
         "--load",
         "0.6",
         "--cycles",
@@ -211,20 +211,21 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
     // Not a terminal: no progress on stderr.
     assert!(o.stderr.is_empty(), "{}", stderr(&o));
     let out = stdout(&o);
-    // Columns: rpm events infeasible (in/ex) degraded skipped clearance landed/trans ...
+    // Columns: rpm events infeasible (in/ex) degraded skipped limited clearance landed/trans ...
     let low = sweep_row(&out, "1500");
-    let high = sweep_row(&out, "6000");
+    let high = sweep_row(&out, "4500");
     assert_eq!(low[1], "32", "{out}");
     assert_eq!(low[2], "0", "{out}");
     assert!(high[2].parse::<u64>().unwrap() > 0, "{out}");
     assert_eq!(high[2], high[4], "every infeasible event degraded: {out}");
     assert!(
-        out.contains("events first become infeasible at 6000 rpm (none at 1500 rpm)"),
+        out.contains("events first become infeasible at 4500 rpm (none at 1500 rpm)"),
         "{out}"
     );
     for text in [
         "opening + T + r + dwell",
-        "7.90 ms intake and 9.80 ms exhaust",
+        "7.90 ms intake and 10.61 ms exhaust",
+        "an exhaust opening 6.31 ms against the 185 N of blowdown at the base EVO",
         "intake  hold_tdc_edge",
         "exhaust hold_bdc_edge",
     ] {
@@ -242,7 +243,7 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
             "contact velocity [m/s]",
             "timing error |err| p99 [deg]",
             "energy per event [J]",
-            "first infeasible events (6000 rpm)",
+            "first infeasible events (4500 rpm)",
         ],
     );
 
@@ -256,7 +257,7 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
     // 16 valves, 2 cycles, 2 transitions each, per speed, speeds in order.
     assert_eq!(rpms.len(), 128);
     assert!(rpms[..64].iter().all(|r| *r == "1500"));
-    assert!(rpms[64..].iter().all(|r| *r == "6000"));
+    assert!(rpms[64..].iter().all(|r| *r == "4500"));
 }
 
 #[test]

@@ -14,8 +14,18 @@ fn main() -> Result<(), ScheduleError> {
     let cfg = EngineConfig::default();
     let timing = ValveTiming::default();
     let dwell_s = cfg.strategy.min_dwell_ms * 1e-3;
-    let min_s = timing.min_event_s(ValveKind::Intake, dwell_s);
-    let min_ex_s = timing.min_event_s(ValveKind::Exhaust, dwell_s);
+    let min_s = timing.min_event_s(ValveKind::Intake, dwell_s, 0.0);
+    // The exhaust against the full-load blowdown at the base EVO.
+    let full_load_n = Blowdown::at_evo(&cfg, 1.0, cfg.timing.evo_deg).force_at_evo_n();
+    let min_ex_s = timing.min_event_s(ValveKind::Exhaust, dwell_s, full_load_n);
+    // The placement geometry of the rules, with the 5.5 ms exhaust opening of before and no
+    // blowdown ceiling (with the defaults nothing can be placed at 6000 rpm).
+    let geometry = ValveTiming {
+        exhaust_opening_s: 5.5e-3,
+        exhaust_opening_s_per_n: 0.0,
+        max_blowdown_n: 20e3,
+        ..timing
+    };
     let order: Vec<String> = cfg.firing_order.iter().map(u32::to_string).collect();
     println!(
         "{}: {} cylinders, firing order {}, {} valves",
@@ -29,9 +39,12 @@ fn main() -> Result<(), ScheduleError> {
         .collect();
     println!("firing TDC [engine crank deg]: {}", phases.join(", "));
     println!(
-        "valve timing: transition {:.2} ms, exhaust opening against the blowdown {:.2} ms, release delay {:.2} ms, min dwell {:.2} ms: shortest event {:.2} ms intake, {:.2} ms exhaust",
+        "valve timing: transition {:.2} ms, exhaust opening {:.2} ms + {:.1} us/N of blowdown ({:.2} ms against the {full_load_n:.0} N of full load), at most {:.0} N, release delay {:.2} ms, min dwell {:.2} ms: shortest event {:.2} ms intake, {:.2} ms exhaust at full load",
         timing.transition_s * 1e3,
         timing.exhaust_opening_s * 1e3,
+        timing.exhaust_opening_s_per_n * 1e6,
+        timing.opening_s(ValveKind::Exhaust, full_load_n) * 1e3,
+        timing.max_blowdown_n,
         timing.release_delay_s * 1e3,
         cfg.strategy.min_dwell_ms,
         min_s * 1e3,
@@ -86,7 +99,7 @@ fn main() -> Result<(), ScheduleError> {
     );
 
     let mut sched = Scheduler::new(cfg.clone(), timing)?;
-    for (rpm, load) in [(1500.0, 0.6), (6000.0, 0.6), (6000.0, 1.0), (1500.0, 0.2)] {
+    for (rpm, load) in [(1500.0, 0.6), (4000.0, 1.0), (6000.0, 1.0), (1500.0, 0.2)] {
         let plan = sched.plan_cycle(0, OperatingPoint { rpm, load })?;
         print_plan(&plan);
     }
@@ -143,7 +156,7 @@ fn main() -> Result<(), ScheduleError> {
         println!("  {label}, intake/exhaust: {}", cells.join("  "));
     }
 
-    println!("\ndegradation rules at 6000 rpm, one rule for both kinds (cylinder deg; gap = closest valve-piston approach):");
+    println!("\ndegradation rules at 6000 rpm with a 5.5 ms exhaust opening whatever the blowdown, one rule for both kinds (cylinder deg; gap = closest valve-piston approach):");
     for rule in [
         Degrade::HoldTdcEdge,
         Degrade::HoldBdcEdge,
@@ -155,7 +168,7 @@ fn main() -> Result<(), ScheduleError> {
             intake: rule,
             exhaust: rule,
         };
-        let s = Scheduler::new(c, timing)?;
+        let s = Scheduler::new(c, geometry)?;
         for load in [1.0, 0.1] {
             let plan = s.plan(0, OperatingPoint { rpm: 6000.0, load })?;
             let first = |kind| plan.commands.iter().find(|x| x.valve.kind == kind);

@@ -141,6 +141,10 @@ pub struct Strategy {
     pub lookahead_deg: f64,
     /// What the scheduler does with an event too short to be flown at the current speed.
     pub infeasible: Infeasible,
+    /// What the scheduler does where no placement of a cylinder's exhaust event opens against
+    /// a blowdown the valves land against (default `limit_load`).
+    #[serde(default)]
+    pub beyond_catch: BeyondCatchRule,
     pub early_ivc: EarlyIvc,
     pub deactivation: Deactivation,
 }
@@ -184,6 +188,19 @@ pub enum Degrade {
     Centred,
     /// Keep every valve of the cylinder closed for that cycle (the cylinder is deactivated for
     /// one cycle, so an intake never opens against trapped exhaust gas).
+    Skip,
+}
+
+/// What the scheduler does with a cylinder whose exhaust event cannot be placed within the
+/// blowdown the valves land against (docs/engine.md, "Degradation rule").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BeyondCatchRule {
+    /// Run the cylinder at the highest load (no more than asked) whose blowdown the exhaust
+    /// event can be placed against: less torque, but the cylinder keeps firing.
+    #[default]
+    LimitLoad,
+    /// Keep every valve of the cylinder closed for that cycle.
     Skip,
 }
 
@@ -687,6 +704,24 @@ impl EngineConfig {
         let d = &self.strategy.deactivation;
         (1..=self.cylinders)
             .map(|c| d.always.contains(&c) || (load < d.below_load && d.at_low_load.contains(&c)))
+            .collect()
+    }
+
+    /// The load of each cylinder (index = cylinder - 1) at engine load `load`: the active
+    /// cylinders carry the engine's, `load * n / active`, at most 1; a deactivated one 0.
+    pub fn cylinder_loads(&self, load: f64) -> Vec<f64> {
+        let deactivated = self.deactivated(load);
+        let active = deactivated.iter().filter(|d| !**d).count().max(1);
+        let n = self.cylinders as usize;
+        deactivated
+            .iter()
+            .map(|&off| {
+                if off {
+                    0.0
+                } else {
+                    (load * n as f64 / active as f64).min(1.0)
+                }
+            })
             .collect()
     }
 }

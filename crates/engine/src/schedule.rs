@@ -14,9 +14,12 @@
 //! millisecond.)
 
 use std::fmt;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use crate::clearance::{check_event, ClearanceCheck};
-use crate::config::{ConfigError, Degrade, EngineConfig, ValveId, ValveKind, CYCLE_DEG};
+use crate::config::{
+    BeyondCatchRule, ConfigError, Degrade, EngineConfig, ValveId, ValveKind, CYCLE_DEG,
+};
 use crate::crank::{deg_to_s, s_to_deg, CrankState};
 use crate::gas::Blowdown;
 
@@ -27,26 +30,37 @@ pub struct ValveTiming {
     pub transition_s: f64,
     /// From the release command to the valve leaving its seat [s].
     pub release_delay_s: f64,
-    /// An exhaust opening against the blowdown, from leaving the closed seat until it rests on
-    /// the open one [s]. The gas takes energy from the first half of the flight, so the
-    /// armature arrives late and hard, and bounces before it rests: longer than
-    /// `transition_s` (docs/engine.md, "Feasibility").
+    /// An exhaust opening against no blowdown, from leaving the closed seat until it rests on
+    /// the open one [s]; [`Self::opening_s`] adds `exhaust_opening_s_per_n` for every newton
+    /// of blowdown at EVO. The gas takes energy from the first half of the flight and the
+    /// catch pre-charges against it, so the armature arrives late (docs/engine.md,
+    /// "Feasibility").
     pub exhaust_opening_s: f64,
+    /// How much longer an exhaust opening takes per newton of blowdown at EVO [s/N].
+    pub exhaust_opening_s_per_n: f64,
+    /// The largest blowdown at EVO [N] the exhaust valves land against: no event is placed
+    /// where the gas at its EVO is larger (docs/engine.md, "Degradation rule").
+    pub max_blowdown_n: f64,
 }
 
 impl Default for ValveTiming {
-    /// 3.6 ms transitions, 0.2 ms release delay, 5.5 ms exhaust openings.
+    /// 3.6 ms transitions, 0.2 ms release delay, exhaust openings of 3.85 ms plus 13.3 us per
+    /// newton of blowdown (7.45 ms against the I4's 271 N at full load), and a 285 N ceiling:
+    /// measured on the I4 at 1500 rpm (docs/engine.md, "Feasibility").
     fn default() -> Self {
         Self {
             transition_s: 3.6e-3,
             release_delay_s: 0.2e-3,
-            exhaust_opening_s: 5.5e-3,
+            exhaust_opening_s: 3.85e-3,
+            exhaust_opening_s_per_n: 13.3e-6,
+            max_blowdown_n: 285.0,
         }
     }
 }
 
 impl ValveTiming {
-    /// Transitions and exhaust openings in 0.5..=20 ms, release delay in 0..=5 ms.
+    /// Transitions and exhaust openings in 0.5..=20 ms, release delay in 0..=5 ms, the
+    /// opening's growth in 0..=100 us/N, the blowdown ceiling in 0..=20000 N.
     pub fn validate(&self) -> Result<(), ScheduleError> {
         check(
             "valve_timing.transition_s",
@@ -63,6 +77,20 @@ impl ValveTiming {
             "in 0.0005..=0.02 s",
         )?;
         check(
+            "valve_timing.exhaust_opening_s_per_n",
+            self.exhaust_opening_s_per_n,
+            0.0,
+            100e-6,
+            "in 0..=0.0001 s/N",
+        )?;
+        check(
+            "valve_timing.max_blowdown_n",
+            self.max_blowdown_n,
+            0.0,
+            20e3,
+            "in 0..=20000 N",
+        )?;
+        check(
             "valve_timing.release_delay_s",
             self.release_delay_s,
             0.0,
@@ -71,23 +99,53 @@ impl ValveTiming {
         )
     }
 
-    /// The opening of a `kind` valve, from leaving the closed seat to resting on the open one [s].
-    pub fn opening_s(&self, kind: ValveKind) -> f64 {
+    /// The opening of a `kind` valve against `blowdown_n` newtons at EVO (ignored for an
+    /// intake), from leaving the closed seat to resting on the open one [s].
+    pub fn opening_s(&self, kind: ValveKind, blowdown_n: f64) -> f64 {
         match kind {
             ValveKind::Intake => self.transition_s,
-            ValveKind::Exhaust => self.exhaust_opening_s,
+            ValveKind::Exhaust => {
+                self.exhaust_opening_s + self.exhaust_opening_s_per_n * blowdown_n.max(0.0)
+            }
         }
     }
 
-    /// The shortest event a `kind` valve can fly: its opening, one closing, one release delay
-    /// and the dwell [s].
-    pub fn min_event_s(&self, kind: ValveKind, min_dwell_s: f64) -> f64 {
-        self.opening_s(kind) + self.transition_s + self.release_delay_s + min_dwell_s
+    /// The shortest event a `kind` valve can fly against `blowdown_n` newtons at EVO: its
+    /// opening, one closing, one release delay and the dwell [s].
+    pub fn min_event_s(&self, kind: ValveKind, min_dwell_s: f64, blowdown_n: f64) -> f64 {
+        self.opening_s(kind, blowdown_n) + self.transition_s + self.release_delay_s + min_dwell_s
     }
 }
 
-/// A request's kind and open and close angles (bits), the key of a plan's placements.
-type BdcRequest = (ValveKind, u64, u64);
+/// A request's kind, open and close angles and cylinder load (bits), the key of a plan's
+/// placements.
+type RequestKey = (ValveKind, u64, u64, u64);
+
+/// Where an event of the plan is flown.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Placement {
+    /// As requested.
+    AsRequested,
+    /// Between these cylinder angles instead.
+    Degraded(f64, f64),
+    /// Nowhere: every placement long enough opens against more blowdown than the valves land
+    /// against, or meets the piston.
+    BeyondCatch,
+}
+
+/// A placement with the shortest feasible length against the requested EVO's blowdown [s] and
+/// that blowdown [N] (0 for an intake).
+type Placed = (Placement, f64, f64);
+
+/// Steps of [`exhaust_placement`]'s scan for the least blowdown an event is long enough for,
+/// from the requested EVO's blowdown to the ceiling.
+const BLOWDOWN_SCAN_STEPS: usize = 16;
+
+/// Bisection steps after the scan: 2^-16 of a scan step.
+const BLOWDOWN_BISECTIONS: usize = 16;
+
+/// Bisection steps for the EVO at which the blowdown has fallen to the ceiling.
+const GAS_LIMIT_BISECTIONS: usize = 40;
 
 /// Bisection steps of [`bdc_edge_placement`]: the shift is found to 2^-24 of its range.
 const BDC_EDGE_BISECTIONS: usize = 24;
@@ -129,6 +187,178 @@ fn bdc_edge_placement(
         }
     }
     place(hi)
+}
+
+/// The placement by `rule` of an infeasible event of `needed` crank degrees requested as
+/// `open..close` (cylinder degrees).
+#[allow(clippy::too_many_arguments)]
+fn rule_placement(
+    cfg: &EngineConfig,
+    rule: Degrade,
+    kind: ValveKind,
+    open: f64,
+    close: f64,
+    needed: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+) -> (f64, f64) {
+    match (rule, kind) {
+        (Degrade::Centred, _) => {
+            let mid = 0.5 * (open + close);
+            (mid - 0.5 * needed, mid + 0.5 * needed)
+        }
+        (Degrade::HoldBdcEdge, kind) => {
+            bdc_edge_placement(cfg, kind, open, close, needed, rpm, timing)
+        }
+        (_, ValveKind::Intake) => (open, open + needed),
+        (_, ValveKind::Exhaust) => (close - needed, close),
+    }
+}
+
+/// The exhaust event requested as `open..close` (cylinder degrees) of a cylinder at `load`.
+///
+/// - Flown as requested when it is as long as its opening against the blowdown at its EVO asks
+///   and that blowdown is within [`ValveTiming::max_blowdown_n`].
+/// - Otherwise, if the requested EVO's blowdown is within the ceiling, placed by `rule` long
+///   enough for the blowdown at the *placed* EVO. An earlier EVO meets more gas and needs a
+///   longer event, which may move EVO earlier again, so the placement is made for a blowdown
+///   `f` (the rule's placement of the length `f` asks) and is long enough when its EVO meets no
+///   more than `f`: the least such `f` between the requested EVO's blowdown and the ceiling (a
+///   scan and a bisection). Where there is none, the event is [`Placement::BeyondCatch`].
+/// - A requested EVO beyond the ceiling (a high full-load pressure) is moved later, to where the
+///   expanding cylinder's blowdown has fallen to the ceiling, whatever the rule; EVC is kept,
+///   or moved later if the event would be too short, and the moved event must clear the piston.
+///   With no such EVO before BDC the event is [`Placement::BeyondCatch`].
+///
+/// Without `refine` the scan's first long-enough placement is returned as it is (longer than
+/// needed by up to a scan step's opening): enough to tell whether there is one.
+#[allow(clippy::too_many_arguments)]
+fn exhaust_placement(
+    cfg: &EngineConfig,
+    rule: Degrade,
+    open: f64,
+    close: f64,
+    load: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+    dwell_s: f64,
+    refine: bool,
+) -> Placed {
+    let gas = |evo: f64| Blowdown::at_evo(cfg, load, evo).force_at_evo_n();
+    let needed = |f: f64| s_to_deg(timing.min_event_s(ValveKind::Exhaust, dwell_s, f), rpm);
+    let ceiling = timing.max_blowdown_n;
+    let requested_n = gas(open);
+    let min_s = timing.min_event_s(ValveKind::Exhaust, dwell_s, requested_n);
+    let placement = if requested_n > ceiling {
+        // The blowdown falls as the piston expands the gas towards BDC (cylinder degrees).
+        let bdc = 180.0;
+        if gas(bdc) > ceiling {
+            Placement::BeyondCatch
+        } else {
+            let (mut lo, mut hi) = (open, bdc);
+            for _ in 0..GAS_LIMIT_BISECTIONS {
+                let mid = 0.5 * (lo + hi);
+                if gas(mid) > ceiling {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            let evo = hi;
+            let evc = close.max(evo + needed(gas(evo)));
+            if evc > close && check_event(cfg, evo, evc, rpm, timing.transition_s).interferes {
+                Placement::BeyondCatch
+            } else {
+                Placement::Degraded(evo, evc)
+            }
+        }
+    } else if close - open >= needed(requested_n) {
+        Placement::AsRequested
+    } else {
+        // The rule's placement for the length `f` newtons ask, if its EVO meets no more than
+        // `f`: the event is then long enough for its own blowdown.
+        let long_enough = |f: f64| {
+            let (o, c) = rule_placement(
+                cfg,
+                rule,
+                ValveKind::Exhaust,
+                open,
+                close,
+                needed(f),
+                rpm,
+                timing,
+            );
+            (gas(o) <= f).then_some((o, c))
+        };
+        // Too short for its own blowdown below the least such `f` (the least fixed point of
+        // the blowdown at the placed EVO, which rises with `f`); beyond it, not always long
+        // enough again, so the least is found by a scan and a bisection.
+        let step = (ceiling - requested_n) / BLOWDOWN_SCAN_STEPS as f64;
+        let mut found = long_enough(requested_n).map(|p| (requested_n, p));
+        let mut below = requested_n;
+        for k in 1..=BLOWDOWN_SCAN_STEPS {
+            if found.is_some() {
+                break;
+            }
+            let f = requested_n + step * k as f64;
+            match long_enough(f) {
+                Some(p) => found = Some((f, p)),
+                None => below = f,
+            }
+        }
+        match found {
+            None => Placement::BeyondCatch,
+            Some((mut hi, mut placed)) => {
+                let mut lo = below;
+                for _ in 0..if refine { BLOWDOWN_BISECTIONS } else { 0 } {
+                    let mid = 0.5 * (lo + hi);
+                    match long_enough(mid) {
+                        Some(p) => {
+                            hi = mid;
+                            placed = p;
+                        }
+                        None => lo = mid,
+                    }
+                }
+                Placement::Degraded(placed.0, placed.1)
+            }
+        }
+    };
+    (placement, min_s, requested_n)
+}
+
+/// Bisection steps of [`limited_load`]: the load is found to 2^-10.
+const LOAD_LIMIT_BISECTIONS: usize = 10;
+
+/// The highest cylinder load, no more than `asked`, at which the exhaust event can be placed
+/// within the blowdown the valves land against at `rpm` (bisection: less load, less gas, a
+/// shorter event): `asked` itself where it can, or where not even load 0 can.
+fn limited_load(
+    cfg: &EngineConfig,
+    asked: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+    dwell_s: f64,
+) -> f64 {
+    let rule = cfg.strategy.infeasible.rule(ValveKind::Exhaust);
+    let (evo, evc) = (cfg.timing.evo_deg, cfg.timing.evc_deg);
+    let placeable = |load: f64| {
+        exhaust_placement(cfg, rule, evo, evc, load, rpm, timing, dwell_s, false).0
+            != Placement::BeyondCatch
+    };
+    if placeable(asked) || !placeable(0.0) {
+        return asked;
+    }
+    let (mut lo, mut hi) = (0.0, asked);
+    for _ in 0..LOAD_LIMIT_BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        if placeable(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
 }
 
 /// Speed above which an event of `duration_deg` crank degrees is shorter than `min_event_s` [rpm].
@@ -227,21 +457,42 @@ pub enum Resolution {
     /// Not flown: even the shortest feasible event does not fit in the cycle with the closed
     /// rest and release before the next event, or starts before the plan is issued.
     NoRoom,
+    /// Not flown: every placement of the exhaust event long enough to be flown either opens
+    /// against more blowdown than the `max_n` newtons the valves land against
+    /// ([`ValveTiming::max_blowdown_n`]) or meets the piston; the cylinder keeps its valves
+    /// closed this cycle.
+    BeyondCatch { max_n: f64 },
 }
 
 /// A counted, reported finding of the scheduler.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Diagnostic {
-    /// An event shorter than the shortest feasible one at the planning speed.
+    /// An event shorter than the shortest feasible one at the planning speed, or an exhaust
+    /// event whose blowdown at EVO is beyond what the valves land against.
     Infeasible {
         cycle: u64,
         valve: ValveId,
         rpm: f64,
         /// Requested length [ms].
         requested_ms: f64,
-        /// Shortest feasible length, 2 T + r + dwell [ms].
+        /// Shortest feasible length against the requested EVO's blowdown, opening + T + r +
+        /// dwell [ms].
         min_ms: f64,
+        /// The blowdown at the requested EVO [N] (0 for an intake).
+        blowdown_n: f64,
         resolution: Resolution,
+    },
+    /// A cylinder run at less load than asked, because its exhaust event could not be placed
+    /// against the blowdown of the load asked (`strategy.beyond_catch = "limit_load"`); one per
+    /// valve of the cylinder.
+    LoadLimited {
+        cycle: u64,
+        valve: ValveId,
+        rpm: f64,
+        /// The cylinder's load as asked, 0..=1.
+        requested_load: f64,
+        /// The load it is run at.
+        load: f64,
     },
     /// A planned event whose open valve comes closer to the piston than allowed.
     Clearance {
@@ -263,12 +514,17 @@ impl fmt::Display for Diagnostic {
                 rpm,
                 requested_ms,
                 min_ms,
+                blowdown_n,
                 resolution,
             } => {
                 write!(
                     f,
-                    "cycle {cycle} {valve}: infeasible at {rpm} rpm ({requested_ms:.2} ms requested, {min_ms:.2} ms needed): "
+                    "cycle {cycle} {valve}: infeasible at {rpm} rpm ({requested_ms:.2} ms requested, {min_ms:.2} ms needed"
                 )?;
+                if blowdown_n > 0.0 {
+                    write!(f, " against {blowdown_n:.0} N of blowdown")?;
+                }
+                write!(f, "): ")?;
                 match resolution {
                     Resolution::Degraded {
                         open_deg,
@@ -276,8 +532,22 @@ impl fmt::Display for Diagnostic {
                     } => write!(f, "degraded to {open_deg:.1}..{close_deg:.1} deg"),
                     Resolution::Skipped => write!(f, "skipped, cylinder closed this cycle"),
                     Resolution::NoRoom => write!(f, "no room in the cycle, cylinder closed"),
+                    Resolution::BeyondCatch { max_n } => write!(
+                        f,
+                        "no placement within the {max_n:.0} N of blowdown the valves land against clears the piston, cylinder closed"
+                    ),
                 }
             }
+            Diagnostic::LoadLimited {
+                cycle,
+                valve,
+                rpm,
+                requested_load,
+                load,
+            } => write!(
+                f,
+                "cycle {cycle} {valve}: cylinder load limited from {requested_load:.3} to {load:.3} at {rpm} rpm, the most whose blowdown its exhaust event can be placed against"
+            ),
             Diagnostic::Clearance {
                 cycle,
                 valve,
@@ -323,6 +593,8 @@ pub struct ValveCounts {
     pub degraded: u64,
     /// Events not flown because their cylinder was skipped (feasible ones included).
     pub skipped: u64,
+    /// Events flown at a limited cylinder load (`strategy.beyond_catch = "limit_load"`).
+    pub load_limited: u64,
     /// Events flagged by the clearance check.
     pub clearance: u64,
 }
@@ -376,6 +648,7 @@ impl Diagnostics {
         for d in &plan.diagnostics {
             let (valve, field): (ValveId, fn(&mut ValveCounts) -> &mut u64) = match *d {
                 Diagnostic::Infeasible { valve, .. } => (valve, |c| &mut c.infeasible),
+                Diagnostic::LoadLimited { valve, .. } => (valve, |c| &mut c.load_limited),
                 Diagnostic::Clearance { valve, .. } => (valve, |c| &mut c.clearance),
             };
             if let Some(counts) = config
@@ -391,6 +664,7 @@ impl Diagnostics {
             total.infeasible += c.infeasible;
             total.degraded += c.degraded;
             total.skipped += c.skipped;
+            total.load_limited += c.load_limited;
             total.clearance += c.clearance;
         }
         self.total = total;
@@ -402,19 +676,73 @@ impl fmt::Display for Diagnostics {
         let t = &self.total;
         write!(
             f,
-            "{} cycles, {} valve events: {} infeasible ({} degraded, {} skipped), {} clearance flags",
-            self.cycles, t.events, t.infeasible, t.degraded, t.skipped, t.clearance
+            "{} cycles, {} valve events: {} infeasible ({} degraded, {} skipped), {} at a limited load, {} clearance flags",
+            self.cycles, t.events, t.infeasible, t.degraded, t.skipped, t.load_limited, t.clearance
         )
     }
 }
 
 /// The scheduler of one engine.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Scheduler {
     config: EngineConfig,
     timing: ValveTiming,
     diagnostics: Diagnostics,
     next_cycle: u64,
+    memo: Mutex<Memo>,
+}
+
+impl Clone for Scheduler {
+    fn clone(&self) -> Self {
+        Self {
+            config: self.config.clone(),
+            timing: self.timing,
+            diagnostics: self.diagnostics.clone(),
+            next_cycle: self.next_cycle,
+            memo: Mutex::new(self.memo().clone()),
+        }
+    }
+}
+
+/// Entries the [`Memo`] holds before it starts again.
+const MEMO_ENTRIES: usize = 4096;
+
+/// Placements and load limits planned before, by speed (bits) and request: they are pure
+/// functions of the engine, the valve timing, the speed and the load, and the exhaust's take
+/// hundreds of clearance checks, so a plan at a speed seen before takes them from here.
+#[derive(Debug, Clone, Default)]
+struct Memo {
+    placements: Vec<((u64, RequestKey), Placed)>,
+    /// (speed, cylinder load asked) -> the load it is run at.
+    limits: Vec<((u64, u64), f64)>,
+}
+
+impl Memo {
+    fn placement(&mut self, key: (u64, RequestKey), make: impl FnOnce() -> Placed) -> Placed {
+        memoised(&mut self.placements, key, make)
+    }
+
+    fn limit(&mut self, key: (u64, u64), make: impl FnOnce() -> f64) -> f64 {
+        memoised(&mut self.limits, key, make)
+    }
+}
+
+/// The value of `key` in `entries`, made and kept if it is not there (the entries start again
+/// at [`MEMO_ENTRIES`]).
+fn memoised<K: PartialEq + Copy, V: Copy>(
+    entries: &mut Vec<(K, V)>,
+    key: K,
+    make: impl FnOnce() -> V,
+) -> V {
+    if let Some(&(_, value)) = entries.iter().find(|(k, _)| *k == key) {
+        return value;
+    }
+    let value = make();
+    if entries.len() >= MEMO_ENTRIES {
+        entries.clear();
+    }
+    entries.push((key, value));
+    value
 }
 
 /// One requested event of a cylinder in its own cycle, before feasibility.
@@ -436,6 +764,7 @@ impl Scheduler {
             timing,
             diagnostics: Diagnostics::new(valves),
             next_cycle: 0,
+            memo: Mutex::new(Memo::default()),
         })
     }
 
@@ -452,7 +781,14 @@ impl Scheduler {
     pub fn set_valve_timing(&mut self, timing: ValveTiming) -> Result<(), ScheduleError> {
         timing.validate()?;
         self.timing = timing;
+        *self.memo() = Memo::default();
         Ok(())
+    }
+
+    /// The memo, also after a panic elsewhere left its lock poisoned (it holds only finished
+    /// entries).
+    fn memo(&self) -> MutexGuard<'_, Memo> {
+        self.memo.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Counters since the scheduler was made (of [`Self::plan_cycle`] and [`Self::poll`]).
@@ -520,17 +856,7 @@ impl Scheduler {
         check("load", op.load, 0.0, 1.0, "in 0..=1")?;
         let n = cfg.cylinders as usize;
         let deactivated = cfg.deactivated(op.load);
-        let active = deactivated.iter().filter(|d| !**d).count().max(1);
-        let cylinder_load: Vec<f64> = deactivated
-            .iter()
-            .map(|&off| {
-                if off {
-                    0.0
-                } else {
-                    (op.load * n as f64 / active as f64).min(1.0)
-                }
-            })
-            .collect();
+        let mut cylinder_load = cfg.cylinder_loads(op.load);
         let timing = self.timing;
         let dwell_s = cfg.strategy.min_dwell_ms * 1e-3;
         let cycle_s = deg_to_s(CYCLE_DEG, op.rpm);
@@ -539,9 +865,11 @@ impl Scheduler {
         let ids = cfg.valve_ids();
 
         let mut skipped = vec![false; n];
-        // The hold_bdc_edge placements of this plan (a bisection on the clearance check, the
-        // same for every cylinder with the same request: every exhaust event, at one speed).
-        let mut bdc_placements: Vec<(BdcRequest, (f64, f64))> = Vec::new();
+        // The placements of this plan (the hold_bdc_edge rule bisects on the clearance check,
+        // an exhaust placement iterates on the blowdown): the same for every cylinder with the
+        // same request and load.
+        let mut memo = self.memo();
+        let rpm_bits = op.rpm.to_bits();
         let mut commands = Vec::with_capacity(ids.len());
         let mut diagnostics = Vec::new();
         for c in 0..n {
@@ -551,6 +879,25 @@ impl Scheduler {
             let cylinder = c as u32 + 1;
             let phase = cfg.phase_deg(cylinder).unwrap_or(0.0);
             let tdc_deg = CYCLE_DEG * cycle as f64 + phase;
+            let asked = cylinder_load[c];
+            let load = match cfg.strategy.beyond_catch {
+                BeyondCatchRule::LimitLoad => memo.limit((rpm_bits, asked.to_bits()), || {
+                    limited_load(cfg, asked, op.rpm, &timing, dwell_s)
+                }),
+                BeyondCatchRule::Skip => asked,
+            };
+            if load < asked {
+                cylinder_load[c] = load;
+                for id in ids.iter().filter(|id| id.cylinder == cylinder) {
+                    diagnostics.push(Diagnostic::LoadLimited {
+                        cycle,
+                        valve: *id,
+                        rpm: op.rpm,
+                        requested_load: asked,
+                        load,
+                    });
+                }
+            }
             let requests = [
                 Request {
                     kind: ValveKind::Exhaust,
@@ -560,51 +907,59 @@ impl Scheduler {
                 Request {
                     kind: ValveKind::Intake,
                     open: cfg.timing.ivo_deg,
-                    close: cfg.ivc_for_load(cylinder_load[c]),
+                    close: cfg.ivc_for_load(load),
                 },
             ];
             // Feasibility of both events of the cylinder, in its own cycle.
             let mut resolved = [(0.0, 0.0, EventAction::AsRequested); 2];
             let mut infeasible = [None; 2];
             for (j, r) in requests.iter().enumerate() {
-                let min_s = timing.min_event_s(r.kind, dwell_s);
+                let rule = cfg.strategy.infeasible.rule(r.kind);
                 let requested_s = deg_to_s(r.close - r.open, op.rpm);
-                let (open, close, action) = if requested_s >= min_s {
-                    (r.open, r.close, EventAction::AsRequested)
-                } else {
-                    let needed = s_to_deg(min_s, op.rpm);
-                    let (open, close) = match (cfg.strategy.infeasible.rule(r.kind), r.kind) {
-                        (Degrade::Centred, _) => {
-                            let mid = 0.5 * (r.open + r.close);
-                            (mid - 0.5 * needed, mid + 0.5 * needed)
+                let key = (r.kind, r.open.to_bits(), r.close.to_bits(), load.to_bits());
+                let (placement, min_s, blowdown_n) =
+                    memo.placement((rpm_bits, key), || match r.kind {
+                        ValveKind::Exhaust => exhaust_placement(
+                            cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
+                        ),
+                        ValveKind::Intake => {
+                            let min_s = timing.min_event_s(r.kind, dwell_s, 0.0);
+                            let placement = if requested_s >= min_s {
+                                Placement::AsRequested
+                            } else {
+                                let (o, c) = rule_placement(
+                                    cfg,
+                                    rule,
+                                    r.kind,
+                                    r.open,
+                                    r.close,
+                                    s_to_deg(min_s, op.rpm),
+                                    op.rpm,
+                                    &timing,
+                                );
+                                Placement::Degraded(o, c)
+                            };
+                            (placement, min_s, 0.0)
                         }
-                        (Degrade::HoldBdcEdge, kind) => {
-                            let key = (kind, r.open.to_bits(), r.close.to_bits());
-                            match bdc_placements.iter().find(|(k, _)| *k == key) {
-                                Some(&(_, placed)) => placed,
-                                None => {
-                                    let placed = bdc_edge_placement(
-                                        cfg, kind, r.open, r.close, needed, op.rpm, &timing,
-                                    );
-                                    bdc_placements.push((key, placed));
-                                    placed
-                                }
-                            }
-                        }
-                        (_, ValveKind::Intake) => (r.open, r.open + needed),
-                        (_, ValveKind::Exhaust) => (r.close - needed, r.close),
-                    };
-                    (open, close, EventAction::Degraded)
+                    });
+                let (open, close, action) = match placement {
+                    Placement::Degraded(o, c) => (o, c, EventAction::Degraded),
+                    Placement::AsRequested | Placement::BeyondCatch => {
+                        (r.open, r.close, EventAction::AsRequested)
+                    }
                 };
                 let flown_s = deg_to_s(close - open, op.rpm);
                 let room = cycle_s - flown_s >= timing.release_delay_s + dwell_s
                     && tdc_deg + open - release_deg >= issue_deg;
-                let resolution = match (action, room, cfg.strategy.infeasible.rule(r.kind)) {
+                let resolution = match (placement, room, rule) {
+                    (Placement::BeyondCatch, _, _) => Some(Resolution::BeyondCatch {
+                        max_n: timing.max_blowdown_n,
+                    }),
                     (_, false, _) => Some(Resolution::NoRoom),
-                    (EventAction::AsRequested, true, _) => None,
-                    (EventAction::Degraded, true, Degrade::Skip) => Some(Resolution::Skipped),
+                    (Placement::AsRequested, true, _) => None,
+                    (Placement::Degraded(..), true, Degrade::Skip) => Some(Resolution::Skipped),
                     (
-                        EventAction::Degraded,
+                        Placement::Degraded(..),
                         true,
                         Degrade::Centred | Degrade::HoldTdcEdge | Degrade::HoldBdcEdge,
                     ) => Some(Resolution::Degraded {
@@ -612,15 +967,15 @@ impl Scheduler {
                         close_deg: tdc_deg + close,
                     }),
                 };
-                if matches!(resolution, Some(Resolution::Skipped | Resolution::NoRoom)) {
+                if resolution.is_some_and(|res| !matches!(res, Resolution::Degraded { .. })) {
                     skipped[c] = true;
                 }
                 resolved[j] = (open, close, action);
-                infeasible[j] = resolution.map(|res| (res, requested_s, min_s));
+                infeasible[j] = resolution.map(|res| (res, requested_s, min_s, blowdown_n));
             }
             // An event that cannot be flown closes the whole cylinder for the cycle.
             for (j, r) in requests.iter().enumerate() {
-                let Some((mut resolution, requested_s, min_s)) = infeasible[j] else {
+                let Some((mut resolution, requested_s, min_s, blowdown_n)) = infeasible[j] else {
                     continue;
                 };
                 if skipped[c] && matches!(resolution, Resolution::Degraded { .. }) {
@@ -636,6 +991,7 @@ impl Scheduler {
                         rpm: op.rpm,
                         requested_ms: requested_s * 1e3,
                         min_ms: min_s * 1e3,
+                        blowdown_n,
                         resolution,
                     });
                 }

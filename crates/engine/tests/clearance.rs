@@ -135,10 +135,18 @@ fn the_scheduler_reports_a_bad_base_timing() {
 
 #[test]
 fn default_scheduling_of_every_shipped_engine_never_flags_or_skips() {
+    // The placement rules' geometry, with a 5.5 ms exhaust opening whatever the blowdown and
+    // no blowdown ceiling: every infeasible event is degraded, none meets the piston.
+    let geometry = ValveTiming {
+        exhaust_opening_s: 5.5e-3,
+        exhaust_opening_s_per_n: 0.0,
+        max_blowdown_n: 20e3,
+        ..ValveTiming::default()
+    };
     for file in ["i4.toml", "i6.toml", "v8.toml"] {
         let c = deploy(file);
         let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);
-        let mut s = Scheduler::new(c, ValveTiming::default()).unwrap();
+        let mut s = Scheduler::new(c, geometry).unwrap();
         let mut rpm = lo;
         while rpm <= hi {
             for load in [0.0, 0.1, 0.2, 0.3, 0.6, 1.0] {
@@ -154,5 +162,42 @@ fn default_scheduling_of_every_shipped_engine_never_flags_or_skips() {
             s.diagnostics()
         );
         assert!(t.degraded > 0 && t.degraded == t.infeasible, "{file}");
+    }
+}
+
+#[test]
+fn blowdown_aware_scheduling_of_every_shipped_engine_never_flags() {
+    // With the default timing (the exhaust opening grows with the blowdown, which has a
+    // ceiling) the scheduler limits loads and skips cylinders at high speed, but what it
+    // places never meets the piston, and never opens against more than the ceiling.
+    let timing = ValveTiming::default();
+    for file in ["i4.toml", "i6.toml", "v8.toml"] {
+        let c = deploy(file);
+        let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);
+        let mut s = Scheduler::new(c, timing).unwrap();
+        let mut rpm = lo;
+        while rpm <= hi {
+            for load in [0.0, 0.3, 0.6, 1.0] {
+                let plan = s.plan_cycle(0, OperatingPoint { rpm, load }).unwrap();
+                for cmd in &plan.commands {
+                    if let Some(gas) = cmd.gas {
+                        assert!(
+                            gas.force_at_evo_n() <= timing.max_blowdown_n + 1e-6,
+                            "{file} {rpm} rpm load {load} {}: {} N",
+                            cmd.valve,
+                            gas.force_at_evo_n()
+                        );
+                    }
+                }
+            }
+            rpm += 500.0;
+        }
+        let t = s.diagnostics().total;
+        assert_eq!(t.clearance, 0, "{file}: {}", s.diagnostics());
+        assert!(
+            t.skipped > 0 && t.load_limited > 0,
+            "{file}: {}",
+            s.diagnostics()
+        );
     }
 }

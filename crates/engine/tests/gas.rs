@@ -76,7 +76,7 @@ fn an_earlier_evo_opens_against_more_pressure() {
         .plan(
             0,
             OperatingPoint {
-                rpm: 6000.0,
+                rpm: 4000.0,
                 load: 1.0,
             },
         )
@@ -90,7 +90,10 @@ fn an_earlier_evo_opens_against_more_pressure() {
             .force_at_evo_n()
     };
     assert!((gas(&low) - Blowdown::at_evo(&c, 1.0, 140.0).force_at_evo_n()).abs() < 1e-9);
-    assert!(gas(&high) > gas(&low), "degraded (earlier) EVO at 6000 rpm");
+    // At 4000 rpm the degraded EVO comes earlier, against the most gas the valves land
+    // against (the load limited to it).
+    assert!(gas(&high) > gas(&low), "degraded (earlier) EVO at 4000 rpm");
+    assert!(gas(&high) <= ValveTiming::default().max_blowdown_n + 1e-9);
 }
 
 #[test]

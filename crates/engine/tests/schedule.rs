@@ -3,13 +3,28 @@
 #![allow(clippy::unwrap_used)]
 
 use camless_engine::{
-    check_event, deg_to_s, max_feasible_rpm, Crank, Degrade, Diagnostic, EngineConfig, EventAction,
-    Infeasible, OperatingPoint, Resolution, ScheduleError, Scheduler, ValveCommand, ValveKind,
-    ValveTiming,
+    check_event, deg_to_s, max_feasible_rpm, BeyondCatchRule, Blowdown, Crank, Degrade, Diagnostic,
+    EngineConfig, EventAction, Infeasible, OperatingPoint, Resolution, ScheduleError, Scheduler,
+    ValveCommand, ValveKind, ValveTiming,
 };
 
 fn scheduler(config: EngineConfig) -> Scheduler {
     Scheduler::new(config, ValveTiming::default()).unwrap()
+}
+
+/// The timing of the placement geometry's tests: a 5.5 ms exhaust opening whatever the
+/// blowdown, and no blowdown ceiling, so that every infeasible event is degraded by its rule.
+fn fixed_opening() -> ValveTiming {
+    ValveTiming {
+        exhaust_opening_s: 5.5e-3,
+        exhaust_opening_s_per_n: 0.0,
+        max_blowdown_n: 20e3,
+        ..ValveTiming::default()
+    }
+}
+
+fn fixed_scheduler(config: EngineConfig) -> Scheduler {
+    Scheduler::new(config, fixed_opening()).unwrap()
 }
 
 fn at(rpm: f64, load: f64) -> OperatingPoint {
@@ -111,11 +126,11 @@ fn deactivated_cylinders_produce_no_events() {
 }
 
 #[test]
-fn at_6000_rpm_events_are_infeasible_counted_and_degraded_as_documented() {
+fn with_a_fixed_exhaust_opening_6000_rpm_events_are_infeasible_counted_and_degraded() {
     let c = EngineConfig::default();
-    let timing = ValveTiming::default();
+    let timing = fixed_opening();
     let dwell_s = c.strategy.min_dwell_ms * 1e-3;
-    let min_s = |kind| timing.min_event_s(kind, dwell_s);
+    let min_s = |kind| timing.min_event_s(kind, dwell_s, 0.0);
     assert!(
         (min_s(ValveKind::Intake) - 7.9e-3).abs() < 1e-15,
         "2 x 3.6 + 0.2 + 0.5 ms"
@@ -124,7 +139,7 @@ fn at_6000_rpm_events_are_infeasible_counted_and_degraded_as_documented() {
         (min_s(ValveKind::Exhaust) - 9.8e-3).abs() < 1e-15,
         "5.5 + 3.6 + 0.2 + 0.5 ms"
     );
-    let mut s = scheduler(c.clone());
+    let mut s = fixed_scheduler(c.clone());
     for cycle in 0..10 {
         let plan = s.plan_cycle(cycle, at(6000.0, 1.0)).unwrap();
         assert_eq!(plan.commands.len(), 16, "degraded, not dropped");
@@ -170,7 +185,7 @@ fn at_6000_rpm_events_are_infeasible_counted_and_degraded_as_documented() {
     assert!(s.diagnostics().per_valve.iter().all(|v| v.infeasible == 10));
     assert_eq!(
         s.diagnostics().to_string(),
-        "10 cycles, 160 valve events: 160 infeasible (160 degraded, 0 skipped), 0 clearance flags"
+        "10 cycles, 160 valve events: 160 infeasible (160 degraded, 0 skipped), 0 at a limited load, 0 clearance flags"
     );
 }
 
@@ -185,6 +200,7 @@ fn at_2000_rpm_no_load_only_the_short_early_ivc_intake_is_infeasible() {
         .iter()
         .map(|d| match d {
             Diagnostic::Infeasible { valve, .. } => *valve,
+            Diagnostic::LoadLimited { valve, .. } => panic!("load limited {valve}"),
             Diagnostic::Clearance { valve, .. } => panic!("clearance {valve}"),
         })
         .collect();
@@ -229,9 +245,10 @@ fn the_feasibility_limit_matches_the_anchor() {
     // intake event, infeasible just above.
     let c = EngineConfig::default();
     let min_s =
-        ValveTiming::default().min_event_s(ValveKind::Intake, c.strategy.min_dwell_ms * 1e-3);
+        ValveTiming::default().min_event_s(ValveKind::Intake, c.strategy.min_dwell_ms * 1e-3, 0.0);
     let limit = max_feasible_rpm(c.timing.ivc_deg - c.timing.ivo_deg, min_s);
-    let s = scheduler(c);
+    // (At full load the default timing limits the load from 3100 rpm, which moves IVC.)
+    let s = fixed_scheduler(c);
     let intake_ok = |rpm: f64| {
         let plan = s.plan(0, at(rpm, 1.0)).unwrap();
         plan.commands
@@ -250,6 +267,8 @@ fn faster_learned_transitions_make_6000_rpm_feasible() {
         transition_s: 2.0e-3,
         release_delay_s: 0.2e-3,
         exhaust_opening_s: 2.0e-3,
+        exhaust_opening_s_per_n: 0.0,
+        max_blowdown_n: 285.0,
     })
     .unwrap();
     let plan = s.plan(0, at(6000.0, 1.0)).unwrap();
@@ -257,8 +276,7 @@ fn faster_learned_transitions_make_6000_rpm_feasible() {
     let err = s
         .set_valve_timing(ValveTiming {
             transition_s: 0.0,
-            release_delay_s: 0.2e-3,
-            exhaust_opening_s: 5.5e-3,
+            ..ValveTiming::default()
         })
         .unwrap_err();
     assert!(
@@ -278,7 +296,7 @@ fn with_rule(rule: Degrade) -> EngineConfig {
 
 #[test]
 fn the_skip_rule_closes_the_cylinder_for_the_cycle() {
-    let mut s = scheduler(with_rule(Degrade::Skip));
+    let mut s = fixed_scheduler(with_rule(Degrade::Skip));
     let plan = s.plan_cycle(0, at(6000.0, 1.0)).unwrap();
     assert!(plan.commands.is_empty());
     assert_eq!(plan.skipped, vec![true; 4]);
@@ -305,7 +323,7 @@ fn the_skip_rule_closes_the_cylinder_for_the_cycle() {
 #[test]
 fn the_centred_rule_keeps_the_middle_of_the_event() {
     let c = with_rule(Degrade::Centred);
-    let s = scheduler(c.clone());
+    let s = fixed_scheduler(c.clone());
     let plan = s.plan(0, at(6000.0, 1.0)).unwrap();
     for cmd in &plan.commands {
         let mid_flown = 0.5 * (cmd.open_deg + cmd.close_deg);
@@ -319,13 +337,13 @@ fn the_centred_rule_keeps_the_middle_of_the_event() {
 fn hold_tdc_edge_never_adds_a_clearance_flag_where_centred_does() {
     // At 6000 rpm and light load the early-IVC intake (90 deg requested, 284 deg needed) centred
     // would open 90 deg before TDC, into the rising piston.
-    let centred = scheduler(with_rule(Degrade::Centred))
+    let centred = fixed_scheduler(with_rule(Degrade::Centred))
         .plan(0, at(6000.0, 0.1))
         .unwrap();
     assert!(centred.diagnostics.iter().any(
         |d| matches!(d, Diagnostic::Clearance { valve, .. } if valve.kind == ValveKind::Intake)
     ));
-    let mut held = scheduler(EngineConfig::default());
+    let mut held = fixed_scheduler(EngineConfig::default());
     for rpm in (800..=6500).step_by(100) {
         for load in [0.0, 0.1, 0.2, 0.3, 0.6, 1.0] {
             held.plan_cycle(0, at(rpm as f64, load)).unwrap();
@@ -342,11 +360,11 @@ fn hold_tdc_edge_never_adds_a_clearance_flag_where_centred_does() {
 
 #[test]
 fn an_exhaust_event_is_judged_by_its_own_slower_opening() {
-    // At 4000 rpm the 218 deg exhaust event lasts 9.08 ms: long enough for two 3.6 ms
-    // transitions (7.9 ms), not for an opening against the blowdown (9.8 ms). The full-load
-    // intake event (213 deg, 8.88 ms) is feasible.
+    // At 3500 rpm the 218 deg exhaust event lasts 10.38 ms: long enough for two 3.6 ms
+    // transitions (7.9 ms), not for an opening against the full-load blowdown (271 N: 7.45 ms,
+    // 11.75 ms in all). The full-load intake event (213 deg, 10.14 ms) is feasible.
     let c = EngineConfig::default();
-    let plan = scheduler(c.clone()).plan(0, at(4000.0, 1.0)).unwrap();
+    let plan = scheduler(c.clone()).plan(0, at(3500.0, 1.0)).unwrap();
     for cmd in &plan.commands {
         let expected = match cmd.valve.kind {
             ValveKind::Intake => EventAction::AsRequested,
@@ -354,17 +372,22 @@ fn an_exhaust_event_is_judged_by_its_own_slower_opening() {
         };
         assert_eq!(cmd.action, expected, "{}", cmd.valve);
     }
+    let blowdown_n = Blowdown::at_evo(&c, 1.0, c.timing.evo_deg).force_at_evo_n();
     let limit = max_feasible_rpm(
         c.timing.evc_deg - c.timing.evo_deg,
-        ValveTiming::default().min_event_s(ValveKind::Exhaust, c.strategy.min_dwell_ms * 1e-3),
+        ValveTiming::default().min_event_s(
+            ValveKind::Exhaust,
+            c.strategy.min_dwell_ms * 1e-3,
+            blowdown_n,
+        ),
     );
-    assert!((3700.0..3710.0).contains(&limit), "{limit}");
+    assert!((3090.0..3100.0).contains(&limit), "{limit}");
 }
 
 #[test]
 fn hold_bdc_edge_keeps_evo_where_the_piston_allows_and_moves_it_least_where_not() {
     let c = EngineConfig::default();
-    let s = scheduler(c.clone());
+    let s = fixed_scheduler(c.clone());
     let exhaust = |rpm: f64| -> Vec<ValveCommand> {
         s.plan(0, at(rpm, 0.6))
             .unwrap()
@@ -474,4 +497,194 @@ fn plans_are_deterministic() {
         .plan(7, at(4321.0, 0.37))
         .unwrap();
     assert_eq!(a, b);
+}
+
+/// Every flown exhaust event is long enough for the blowdown at its own EVO, which is within
+/// the ceiling.
+fn assert_exhaust_long_enough_for_its_own_blowdown(
+    c: &EngineConfig,
+    plan: &camless_engine::CyclePlan,
+) {
+    let timing = ValveTiming::default();
+    let dwell_s = c.strategy.min_dwell_ms * 1e-3;
+    for cmd in plan
+        .commands
+        .iter()
+        .filter(|x| x.valve.kind == ValveKind::Exhaust)
+    {
+        let gas = cmd.gas.unwrap().force_at_evo_n();
+        assert!(
+            gas <= timing.max_blowdown_n + 1e-9,
+            "{}: {gas} N",
+            cmd.valve
+        );
+        let needed = timing.min_event_s(ValveKind::Exhaust, dwell_s, gas);
+        let flown = deg_to_s(cmd.duration_deg(), plan.op.rpm);
+        assert!(
+            flown >= needed - 1e-12,
+            "{}: {flown} s < {needed} s",
+            cmd.valve
+        );
+        assert!(!cmd.clearance.interferes, "{}", cmd.valve);
+    }
+}
+
+#[test]
+fn where_the_blowdown_would_need_an_earlier_evo_than_the_valves_catch_the_load_is_limited() {
+    // 4000 rpm, full load: the exhaust event against 271 N needs 11.75 ms (282 deg), which
+    // cannot cross TDC past the piston; moved earlier, its EVO meets more than 285 N. The
+    // cylinders run at the most load whose event can be placed.
+    let c = EngineConfig::default();
+    let mut s = scheduler(c.clone());
+    let plan = s.plan_cycle(0, at(4000.0, 1.0)).unwrap();
+    assert_eq!(plan.commands.len(), 16, "limited, not skipped");
+    assert!(plan.skipped.iter().all(|s| !s));
+    for &load in &plan.cylinder_load {
+        assert!((0.5..0.95).contains(&load), "{load}");
+    }
+    let limited: Vec<_> = plan
+        .diagnostics
+        .iter()
+        .filter_map(|d| match *d {
+            Diagnostic::LoadLimited {
+                requested_load,
+                load,
+                ..
+            } => Some((requested_load, load)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(limited.len(), 16, "one per valve");
+    assert!(limited
+        .iter()
+        .all(|&(asked, load)| asked == 1.0 && load == plan.cylinder_load[0]));
+    assert_exhaust_long_enough_for_its_own_blowdown(&c, &plan);
+    // The limit is the most: a little more load and the event cannot be placed.
+    let gas = plan
+        .commands
+        .iter()
+        .find_map(|x| x.gas)
+        .unwrap()
+        .force_at_evo_n();
+    assert!(
+        gas > 0.97 * ValveTiming::default().max_blowdown_n,
+        "{gas} N"
+    );
+    assert_eq!(s.diagnostics().total.load_limited, 16);
+    assert!(plan.diagnostics[0]
+        .to_string()
+        .contains("cylinder load limited from 1.000 to"));
+}
+
+#[test]
+fn at_6000_rpm_no_exhaust_event_can_be_placed_and_every_cylinder_is_skipped() {
+    // Even at no load the 8.9 ms exhaust event must move EVO so early that its blowdown needs
+    // a longer event again: no placement converges within the ceiling.
+    let mut s = scheduler(EngineConfig::default());
+    for load in [1.0, 0.6, 0.0] {
+        let plan = s.plan_cycle(0, at(6000.0, load)).unwrap();
+        assert!(plan.commands.is_empty(), "load {load}");
+        for d in &plan.diagnostics {
+            let Diagnostic::Infeasible {
+                valve,
+                resolution,
+                blowdown_n,
+                ..
+            } = *d
+            else {
+                panic!("{d}");
+            };
+            match valve.kind {
+                ValveKind::Exhaust => {
+                    assert!(
+                        matches!(resolution, Resolution::BeyondCatch { max_n } if max_n == 285.0)
+                    );
+                    assert!(blowdown_n > 0.0);
+                    assert!(d.to_string().contains("against"), "{d}");
+                }
+                ValveKind::Intake => assert_eq!(resolution, Resolution::Skipped),
+            }
+        }
+    }
+    let t = s.diagnostics().total;
+    assert_eq!((t.degraded, t.skipped), (0, t.events));
+    assert!(t.events > 0);
+}
+
+#[test]
+fn the_skip_rule_for_beyond_catch_closes_the_cylinder_instead_of_limiting_its_load() {
+    let mut c = EngineConfig::default();
+    c.strategy.beyond_catch = BeyondCatchRule::Skip;
+    let plan = scheduler(c).plan(0, at(4000.0, 1.0)).unwrap();
+    assert!(plan.commands.is_empty());
+    assert_eq!(plan.cylinder_load, vec![1.0; 4]);
+    assert!(plan.diagnostics.iter().any(|d| matches!(
+        d,
+        Diagnostic::Infeasible {
+            resolution: Resolution::BeyondCatch { .. },
+            ..
+        }
+    )));
+}
+
+#[test]
+fn at_3500_rpm_and_full_load_the_slower_exhaust_opening_is_degraded_and_long_enough() {
+    // Until the opening grew with the blowdown (a fixed 5.5 ms), this event was called feasible
+    // and its closing came late behind the 7.5 ms opening, unreported.
+    let c = EngineConfig::default();
+    let plan = scheduler(c.clone()).plan(0, at(3500.0, 1.0)).unwrap();
+    assert!(plan.cylinder_load.iter().all(|&l| l == 1.0));
+    let exhaust: Vec<_> = plan
+        .commands
+        .iter()
+        .filter(|x| x.valve.kind == ValveKind::Exhaust)
+        .collect();
+    assert_eq!(exhaust.len(), 8);
+    for cmd in &exhaust {
+        assert_eq!(cmd.action, EventAction::Degraded);
+        // hold_bdc_edge: EVO kept, the piston allows EVC later.
+        assert!((cmd.open_deg - cmd.tdc_deg - c.timing.evo_deg).abs() < 1e-9);
+    }
+    assert!(!fixed_scheduler(c.clone())
+        .plan(0, at(3500.0, 1.0))
+        .unwrap()
+        .diagnostics
+        .iter()
+        .any(|d| matches!(d, Diagnostic::Infeasible { valve, .. } if valve.kind == ValveKind::Exhaust)));
+    assert_exhaust_long_enough_for_its_own_blowdown(&c, &plan);
+}
+
+#[test]
+fn a_requested_evo_beyond_the_ceiling_opens_later_where_the_expanding_gas_allows() {
+    // The V8 at full load: 311 N at EVO 140 over its 30 mm heads. EVO moves later, to where
+    // the cylinder's pressure has fallen to the ceiling; EVC is kept at 1500 rpm.
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/config/v8.toml"
+    ))
+    .unwrap();
+    let c = EngineConfig::from_toml_str(&text).unwrap();
+    let plan = scheduler(c.clone()).plan(0, at(1500.0, 1.0)).unwrap();
+    let exhaust: Vec<_> = plan
+        .commands
+        .iter()
+        .filter(|x| x.valve.kind == ValveKind::Exhaust)
+        .collect();
+    assert_eq!(exhaust.len(), 16);
+    for cmd in &exhaust {
+        let evo = cmd.open_deg - cmd.tdc_deg;
+        assert_eq!(cmd.action, EventAction::Degraded);
+        assert!(
+            evo > c.timing.evo_deg && evo < c.timing.evo_deg + 20.0,
+            "{evo}"
+        );
+        assert!((cmd.close_deg - cmd.requested_close_deg).abs() < 1e-9);
+        let gas = cmd.gas.unwrap().force_at_evo_n();
+        assert!((gas - 285.0).abs() < 0.01, "{gas} N");
+    }
+    assert!(plan.diagnostics.iter().any(|d| matches!(
+        *d,
+        Diagnostic::Infeasible { blowdown_n, resolution: Resolution::Degraded { .. }, .. } if blowdown_n > 300.0
+    )));
+    assert_exhaust_long_enough_for_its_own_blowdown(&c, &plan);
 }

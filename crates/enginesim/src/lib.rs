@@ -211,6 +211,9 @@ pub struct Figures {
     pub degraded: u64,
     /// Events not flown because the scheduler closed their cylinder for the cycle.
     pub skipped: u64,
+    /// Events flown with their cylinder's load limited by the scheduler (its exhaust event
+    /// could not be placed against the blowdown of the load asked).
+    pub load_limited: u64,
     /// Events flagged by the piston-valve clearance check.
     pub clearance_flags: u64,
 }
@@ -245,6 +248,7 @@ impl Figures {
             infeasible: counts.infeasible,
             degraded: counts.degraded,
             skipped: counts.skipped,
+            load_limited: counts.load_limited,
             clearance_flags: counts.clearance,
         }
     }

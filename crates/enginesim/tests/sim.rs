@@ -88,8 +88,10 @@ fn deactivated_cylinders_keep_their_valves_closed() {
 
 #[test]
 fn at_6000_rpm_infeasible_events_are_counted_per_valve() {
-    let report = run(6000.0, 1.0, 1);
-    assert!(report.total.infeasible > 0, "{}", report.scheduler);
+    // No exhaust event can be placed against its blowdown at 6000 rpm, whatever the load:
+    // every event is infeasible, reported per valve, and every cylinder stays closed.
+    let report = run(6000.0, 1.0, 2);
+    assert_eq!(report.total.infeasible, 32, "{}", report.scheduler);
     assert_eq!(
         report.total.infeasible,
         report
@@ -98,22 +100,42 @@ fn at_6000_rpm_infeasible_events_are_counted_per_valve() {
             .map(|v| v.figures.infeasible)
             .sum::<u64>()
     );
-    assert!(report.total.degraded > 0);
-    assert!(report
-        .events
-        .iter()
-        .any(|e| e.degraded && e.kind == EventKind::Open));
+    assert_eq!(report.total.skipped, 32, "{}", report.scheduler);
+    assert_eq!(report.total.transitions, 0, "{:?}", report.total);
+    assert!(report.valves.iter().all(|v| v.closed_at_end));
 }
 
 #[test]
-fn degraded_exhaust_events_are_flown_where_the_piston_lets_evo_stay() {
+fn at_4000_rpm_and_full_load_the_cylinders_run_at_a_limited_load_and_every_valve_lands() {
+    // The full-load exhaust event cannot be placed at 4000 rpm within the blowdown the
+    // valves land against; the scheduler limits the load. Flying the full load with a fixed
+    // 5.5 ms exhaust opening failed 51 of 640 transitions over 20 cycles, the exhaust closings
+    // 25 degrees late (p99) behind their openings.
+    let report = run_seeded(4000.0, 1.0, 10, 1);
+    assert_eq!(report.total.load_limited, 160, "{}", report.scheduler);
+    assert_eq!(report.total.failures, 0, "{:?}", report.total);
+    assert_eq!(report.total.landed, 320, "{:?}", report.total);
+    assert!(
+        report.total.timing_error_p99_deg.is_some_and(|p| p < 5.0),
+        "{:?}",
+        report.total
+    );
+    for v in report
+        .valves
+        .iter()
+        .filter(|v| v.kind == camless_engine::ValveKind::Exhaust)
+    {
+        assert!(v.gas_force_at_open_n <= 285.0 + 1e-6, "{}", v.valve);
+    }
+}
+
+#[test]
+fn degraded_exhaust_events_are_flown_against_their_own_blowdown() {
     // At 4500 rpm and load 0.6 both events of every cylinder are infeasible as requested. The
-    // exhaust is judged by its slow opening against the blowdown and extended past TDC with
-    // EVO kept (hold_bdc_edge), so it opens against the gas it was planned for: every
-    // transition lands. (Timed with two 3.6 ms transitions and centred, 115 of 320 failed.)
-    // With seed 7 one exhaust valve (c2.ex2) lands its openings at 0.9 m/s and is still
-    // bouncing when its closing is due in 4 of 10 cycles, at every speed from 3500 rpm: the
-    // exhaust opening's hard landing, docs/sim.md.
+    // exhaust is judged by its slow opening against the blowdown; it cannot be extended past
+    // TDC with EVO kept, so it is placed earlier, against no more than the 285 N the valves
+    // land against, at a limited load: every transition lands. (Timed with two 3.6 ms
+    // transitions and centred, 115 of 320 failed.)
     let report = run_seeded(4500.0, 0.6, 10, 1);
     assert_eq!(report.total.degraded, 160, "{}", report.scheduler);
     assert_eq!(report.total.clearance_flags, 0, "{}", report.scheduler);

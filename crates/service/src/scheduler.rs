@@ -247,6 +247,10 @@ pub fn run_scheduler<T: Transport>(
         rpm: spec.op.rpm,
         load: spec.op.load,
     };
+    // Plan once before the clock starts: an exhaust placement the load must be limited for
+    // takes the scheduler a few tenths of a second the first time (memoised after), which in
+    // real time would make the first cycle's commands late.
+    scheduler.plan(0, point)?;
     let crank = spec.crank()?;
     // Where this scheduler starts: at cycle 0 and engine time 0, or, resumed, at the first
     // cycle some valve has no command for and at the engine time the valves keep (the
