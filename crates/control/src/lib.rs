@@ -18,7 +18,7 @@ pub use camless_physics::Seat;
 pub use learning::{LearnedDirection, LearnedTable, LearnedTableError};
 pub use valve::{
     ControllerConfig, ControllerKind, DesignError, LearningStatus, LqDesign, LqSettings,
-    OpenLoopCatch, Phase, StateEstimate, TransitionLog, ValveController,
+    OpenLoopCatch, Phase, RetargetError, StateEstimate, TransitionLog, ValveController,
 };
 
 /// What the controller reads at each sample.

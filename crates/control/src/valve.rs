@@ -175,6 +175,15 @@ impl ControllerKind {
     }
 }
 
+/// Why a controller could not take another design ([`ValveController::retarget`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum RetargetError {
+    #[error("a controller can take another design only between transitions, not in {phase}")]
+    InFlight { phase: &'static str },
+    #[error("the new configuration is of another kind than the controller's (LQ with a design, open loop without)")]
+    OtherKind,
+}
+
 /// Why a controller could not be designed for a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DesignError {
@@ -616,6 +625,37 @@ impl ValveController {
 
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    /// Takes another configuration and design of the same kind, keeping everything it has
+    /// measured and learned (observer, learned table, pace): the same valve planned for another
+    /// gas force (an engine's exhaust valve whose blowdown changes between events, as the
+    /// scheduler degrades them along a speed ramp). Only between transitions (holding, landing,
+    /// recovering or starting up); the next flight flies the new plan.
+    pub fn retarget(
+        &mut self,
+        config: ControllerConfig,
+        design: Option<Arc<LqDesign>>,
+    ) -> Result<(), RetargetError> {
+        let phase = match self.phase {
+            Phase::Releasing { .. } => Some("the release"),
+            Phase::Flight { .. } => Some("a flight"),
+            _ => None,
+        };
+        if let Some(phase) = phase {
+            return Err(RetargetError::InFlight { phase });
+        }
+        let same_kind = matches!(
+            (config.kind, &design),
+            (ControllerKind::Lq(_), Some(_)) | (ControllerKind::OpenLoop(_), None)
+        ) && std::mem::discriminant(&config.kind)
+            == std::mem::discriminant(&self.config.kind);
+        if !same_kind {
+            return Err(RetargetError::OtherKind);
+        }
+        self.config = config;
+        self.design = design;
+        Ok(())
     }
 
     /// Starts up from an armature at rest at `position_m` (neutral: 0) with both coils off:

@@ -19,9 +19,8 @@
 //! Pure computation: no I/O, no clock. Progress, if wanted, goes through a callback.
 
 use camless_engine::{
-    Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
-    ScheduleError, Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, ValveTiming,
-    CYCLE_DEG,
+    Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError, ScheduleError,
+    Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
 };
 use camless_physics::Seat;
 use camless_testbench::{
@@ -114,10 +113,6 @@ pub enum SimError {
     /// The scenario or the controller design failed.
     #[error(transparent)]
     Run(#[from] RunError),
-    /// An exhaust valve would meet different blowdowns in different cycles, which the
-    /// testbench (one gas force per session) cannot represent.
-    #[error("valve {valve}: the blowdown changes from cycle to cycle (one gas force per valve)")]
-    VaryingGas { valve: String },
 }
 
 /// Which edge of a valve event a transition makes.
@@ -299,13 +294,16 @@ pub struct ValveReport {
     pub deactivated: bool,
     /// The armature rests on the closed (upper) seat at the end of the simulation.
     pub closed_at_end: bool,
-    /// Gas force against an opening at its start [N] (exhaust; 0 for intake).
+    /// Gas force against its first opening at its start [N] (exhaust; 0 for intake); every
+    /// event's is in its [`EventRecord`].
     pub gas_force_at_open_n: f64,
-    /// The controller planned its catch for this blowdown (false for intake valves, and for an
-    /// exhaust valve whose blowdown no catching plan can make up: it flies the ordinary plan).
+    /// The controller planned its catch for every blowdown it opened against (false for intake
+    /// valves, and for an exhaust valve with a blowdown no catching plan can make up: it flies
+    /// the ordinary plan there).
     pub gas_planned: bool,
-    /// How long its openings drive the catching coil before the reverse pulse [ms]: 0 unless
-    /// the plan needs it (the full-load blowdown; docs/control.md, "Pre-charge").
+    /// How long its openings drive the catching coil before the reverse pulse [ms], the
+    /// longest over its events: 0 unless the plan needs it (the full-load blowdown;
+    /// docs/control.md, "Pre-charge").
     pub opening_precharge_ms: f64,
     pub learned: LearnedTiming,
     #[serde(flatten)]
@@ -451,55 +449,69 @@ pub fn simulate_speed(
         }
     }
 
-    // Each valve's world: the scenario with the seed and the valve's gas force.
+    // Each event's world: the scenario with the seed and the event's gas force (the same for
+    // every event of a valve at a constant operating point; along a speed ramp the scheduler's
+    // degraded EVO and limited load change it). The distinct worlds, each designed once, in
+    // parallel (the exhaust valves' plan for the blowdown takes longest); each valve process
+    // of the multi-process service makes the same design from the same inputs.
     let base = plain_world(scenario, op.seed);
-    let mut worlds = Vec::with_capacity(n);
-    let mut gas_at_open = vec![0.0; n];
-    for (k, id) in ids.iter().enumerate() {
-        let gases: Vec<Blowdown> = commands[k].iter().filter_map(|c| c.gas).collect();
-        let first = gases.first().filter(|_| id.kind == ValveKind::Exhaust);
-        if let Some(first) = first {
-            if gases.iter().any(|g| g != first) {
-                return Err(SimError::VaryingGas {
-                    valve: id.to_string(),
-                });
-            }
-            gas_at_open[k] = first.force_at_evo_n();
+    let mut worlds: Vec<Scenario> = Vec::new();
+    let mut world_index = |world: Scenario| match worlds.iter().position(|w| *w == world) {
+        Some(w) => w,
+        None => {
+            worlds.push(world);
+            worlds.len() - 1
         }
-        worlds.push(valve_world(&base, id.kind, first));
+    };
+    // Per valve: the world it starts in (its first event's), and each event's world and gas
+    // force at EVO [N].
+    let mut start_world = vec![0; n];
+    let mut event_worlds: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for (k, id) in ids.iter().enumerate() {
+        let gas = |c: &ValveCommand| c.gas.filter(|_| id.kind == ValveKind::Exhaust);
+        for c in &commands[k] {
+            let g = gas(c);
+            let w = world_index(valve_world(&base, id.kind, g.as_ref()));
+            event_worlds[k].push((w, g.map_or(0.0, |g| g.force_at_evo_n())));
+        }
+        start_world[k] = match event_worlds[k].first() {
+            Some(&(w, _)) => w,
+            None => world_index(valve_world(&base, id.kind, None)),
+        };
     }
-
-    // One controller design per distinct world (intake valves share the scenario's; exhaust
-    // valves share the blowdown's), the distinct worlds designed in parallel (the exhaust
-    // valves' plan for the blowdown takes longest); each valve process of the multi-process
-    // service makes the same design from the same inputs.
-    let mut distinct: Vec<usize> = Vec::new();
-    let mut design_of = vec![0; n];
-    for k in 0..n {
-        let found = distinct.iter().position(|&w| worlds[w] == worlds[k]);
-        design_of[k] = found.unwrap_or_else(|| {
-            distinct.push(k);
-            distinct.len() - 1
-        });
-    }
-    let designed: Vec<_> = distinct
+    let designed: Vec<_> = worlds
         .par_iter()
-        .map(|&k| valve_bench(&worlds[k], &base, controller, cache).map(|(b, p)| (k, b, p)))
+        .map(|w| valve_bench(w, &base, controller, cache))
         .collect();
-    // The first failure in valve order, whichever thread met it first.
-    let designs: Vec<(usize, Testbench, bool)> = designed.into_iter().collect::<Result<_, _>>()?;
-    // Per valve: whether its design planned for its blowdown, and its openings' pre-charge.
-    let (gas_planned, opening_precharge_ms): (Vec<bool>, Vec<f64>) = (0..n)
-        .map(|k| {
-            let (_, bench, planned) = &designs[design_of[k]];
-            let precharge_s = bench.lq_design().map_or(0.0, |d| {
-                d.direction(camless_physics::Seat::Lower)
-                    .reference
-                    .precharge_s
-            });
-            (*planned, precharge_s * 1e3)
+    // The first failure in world order, whichever thread met it first.
+    let designs: Vec<(Testbench, bool)> = designed.into_iter().collect::<Result<_, _>>()?;
+    // Per valve: its first opening's gas force, whether every design it flies planned for its
+    // gas, and the longest pre-charge of its openings.
+    let precharge_ms = |w: usize| {
+        designs[w].0.lq_design().map_or(0.0, |d| {
+            d.direction(camless_physics::Seat::Lower)
+                .reference
+                .precharge_s
+                * 1e3
         })
-        .unzip();
+    };
+    let gas_at_open: Vec<f64> = (0..n)
+        .map(|k| event_worlds[k].first().map_or(0.0, |&(_, f)| f))
+        .collect();
+    let gas_planned: Vec<bool> = (0..n)
+        .map(|k| {
+            let mut used = event_worlds[k].iter().map(|&(w, _)| w);
+            used.all(|w| designs[w].1) && designs[start_world[k]].1
+        })
+        .collect();
+    let opening_precharge_ms: Vec<f64> = (0..n)
+        .map(|k| {
+            event_worlds[k]
+                .iter()
+                .map(|&(w, _)| precharge_ms(w))
+                .fold(precharge_ms(start_world[k]), f64::max)
+        })
+        .collect();
 
     let window_s = scenario.transition.window_ms * 1e-3;
     let end_s = crank.time_at(CYCLE_DEG * op.cycles as f64);
@@ -527,9 +539,9 @@ pub fn simulate_speed(
         .map(|k| {
             let id = ids[k];
             let name = id.to_string();
-            let bench = &designs[design_of[k]].1;
+            let mut world = start_world[k];
             let mut runner = ValveRunner::new(
-                bench,
+                &designs[world].0,
                 k,
                 &name,
                 crank.clone(),
@@ -546,6 +558,11 @@ pub fn simulate_speed(
             let mut records = Vec::with_capacity(2 * commands[k].len());
             let targets: Vec<EventTargets> = commands[k].iter().map(|c| (*c).into()).collect();
             for (j, t) in targets.iter().enumerate() {
+                let (w, gas_n) = event_worlds[k][j];
+                if w != world {
+                    runner.enter(&designs[w].0, gas_n)?;
+                    world = w;
+                }
                 let traced = span.map(|s| (s.0, &mut snapshots));
                 records.extend(runner.fly_traced(t, targets.get(j + 1), traced));
                 progress(2, total_steps);

@@ -187,6 +187,39 @@ pub fn valve_bench<'a>(
     }
 }
 
+/// The timing estimates a valve starts from, [opening, closing]: its controller's plans (an
+/// exhaust opening against the blowdown takes longer than a closing), or the scheduler's
+/// default timing for a controller without plans. Both edges are the checking lift off the
+/// closed (upper) seat: in a plan's travel frame (from -z0 to the target at +z0) the opening's
+/// leaves its start, the closing's reaches its target.
+fn planned_estimates(session: &Session<'_>, checking_lift_m: f64) -> [Estimates; 2] {
+    let z0 = session.plant_params().mechanical.half_travel_m;
+    let d = ValveTiming::default();
+    let planned = |to: Seat, edge_m: f64, default_edge_s: f64| {
+        let r = session.controller().planned_reference(to);
+        r.map_or(
+            Estimates {
+                release_s: d.release_delay_s,
+                transition_s: d.transition_s,
+                edge_s: default_edge_s,
+            },
+            |r| Estimates {
+                release_s: r.release_delay_s,
+                transition_s: r.transition_s,
+                edge_s: r.time_at_position(edge_m),
+            },
+        )
+    };
+    [
+        planned(Seat::Lower, -z0 + checking_lift_m, d.release_delay_s),
+        planned(
+            Seat::Upper,
+            z0 - checking_lift_m,
+            d.release_delay_s + d.transition_s,
+        ),
+    ]
+}
+
 /// One valve of the engine: its closed-loop session and its running timing estimates.
 #[derive(Debug, Clone)]
 pub struct ValveRunner<'a> {
@@ -196,6 +229,7 @@ pub struct ValveRunner<'a> {
     name: String,
     gas_at_open_n: f64,
     window_s: f64,
+    checking_lift_m: f64,
     opening: Estimates,
     closing: Estimates,
     /// The loop of the last transition, recorded when tracing is on.
@@ -222,32 +256,7 @@ impl<'a> ValveRunner<'a> {
     ) -> Result<Self, RunError> {
         let mut session = bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?;
         session.set_timing_gap(Some(checking_lift_m));
-        let z0 = session.plant_params().mechanical.half_travel_m;
-        let d = ValveTiming::default();
-        // Both edges are the checking lift off the closed (upper) seat: in a plan's travel
-        // frame (from -z0 to the target at +z0) the opening's leaves its start, the closing's
-        // reaches its target.
-        let planned = |to: Seat, edge_m: f64, default_edge_s: f64| {
-            let r = session.controller().planned_reference(to);
-            r.map_or(
-                Estimates {
-                    release_s: d.release_delay_s,
-                    transition_s: d.transition_s,
-                    edge_s: default_edge_s,
-                },
-                |r| Estimates {
-                    release_s: r.release_delay_s,
-                    transition_s: r.transition_s,
-                    edge_s: r.time_at_position(edge_m),
-                },
-            )
-        };
-        let opening = planned(Seat::Lower, -z0 + checking_lift_m, d.release_delay_s);
-        let closing = planned(
-            Seat::Upper,
-            z0 - checking_lift_m,
-            d.release_delay_s + d.transition_s,
-        );
+        let [opening, closing] = planned_estimates(&session, checking_lift_m);
         Ok(Self {
             session,
             crank,
@@ -255,10 +264,31 @@ impl<'a> ValveRunner<'a> {
             name: name.to_string(),
             gas_at_open_n,
             window_s,
+            checking_lift_m,
             opening,
             closing,
             trace: None,
         })
+    }
+
+    /// Moves the valve into `bench`'s world, which differs from its own only in the gas force
+    /// (`gas_at_open_n` at EVO, reported): the plant, the controller's state and what it has
+    /// learned carry over, and the running estimates move by as much as the plans differ
+    /// (they keep what this valve has learned about itself against its plan).
+    pub fn enter(&mut self, bench: &Testbench<'a>, gas_at_open_n: f64) -> Result<(), RunError> {
+        let before = planned_estimates(&self.session, self.checking_lift_m);
+        self.session.enter(bench)?;
+        let after = planned_estimates(&self.session, self.checking_lift_m);
+        for (estimate, (b, a)) in [&mut self.opening, &mut self.closing]
+            .into_iter()
+            .zip(before.into_iter().zip(after))
+        {
+            estimate.release_s += a.release_s - b.release_s;
+            estimate.transition_s += a.transition_s - b.transition_s;
+            estimate.edge_s += a.edge_s - b.edge_s;
+        }
+        self.gas_at_open_n = gas_at_open_n;
+        Ok(())
     }
 
     /// Records every transition's loop from now on (or stops): [`ValveRunner::last_trace`].

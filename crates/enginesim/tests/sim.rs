@@ -360,6 +360,27 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
     );
 }
 
+/// The LQ engine at `op` along `speed`, designs from `cache`.
+fn lq_with_cache(
+    config: &EngineConfig,
+    scenario: &Scenario,
+    op: SimOptions,
+    speed: &SpeedProfile,
+    cache: &DesignCache,
+) -> SimReport {
+    simulate_speed(
+        config,
+        scenario,
+        ControllerChoice::Lq,
+        op,
+        speed,
+        TraceOptions::default(),
+        &|_, _| {},
+        cache,
+    )
+    .expect("simulation")
+}
+
 /// An rpm sweep designs its valves once: speeds run with one design cache give the reports of
 /// speeds run each with fresh designs, byte for byte, and the cache holds one design per
 /// distinct valve world (the intake valves' and the exhaust valves' for the load's blowdown).
@@ -376,17 +397,7 @@ fn a_design_cache_shared_across_speeds_changes_no_result() {
             seed: 7,
         };
         let speed = SpeedProfile::Constant { rpm };
-        let shared = simulate_speed(
-            &config,
-            &scenario,
-            ControllerChoice::Lq,
-            op,
-            &speed,
-            TraceOptions::default(),
-            &|_, _| {},
-            &cache,
-        )
-        .expect("simulation");
+        let shared = lq_with_cache(&config, &scenario, op, &speed, &cache);
         let fresh = simulate(&config, &scenario, ControllerChoice::Lq, op).expect("simulation");
         assert_eq!(
             serde_json::to_string(&shared).expect("json"),
@@ -395,4 +406,55 @@ fn a_design_cache_shared_across_speeds_changes_no_result() {
         );
         assert_eq!(cache.len(), 2, "designs after {rpm} rpm");
     }
+}
+
+/// Along a speed ramp through the degraded range the scheduler's placement of the exhaust
+/// (its EVO, its limited load) changes from cycle to cycle, and with it the blowdown: each
+/// exhaust valve moves into the world of each event's gas force, designed once per distinct
+/// force, keeping its plant and what it has learned. (Until this was possible such a ramp
+/// was refused: one gas force per valve.)
+#[test]
+fn a_speed_ramp_through_the_degraded_range_flies_each_event_against_its_own_blowdown() {
+    let config = EngineConfig::default();
+    let scenario = Scenario::paper();
+    let speed = SpeedProfile::Ramp {
+        from_rpm: 3000.0,
+        to_rpm: 4500.0,
+        start_s: 0.0,
+        duration_s: 0.3,
+    };
+    let op = SimOptions {
+        rpm: 3000.0,
+        load: 1.0,
+        cycles: 12,
+        seed: 1,
+    };
+    let cache = DesignCache::new();
+    let report = lq_with_cache(&config, &scenario, op, &speed, &cache);
+    assert!(
+        report.total.degraded > 0 && report.total.load_limited > 0,
+        "{}",
+        report.scheduler
+    );
+    assert_eq!(report.total.failures, 0, "{:?}", report.total);
+    assert_eq!(report.total.landed, report.total.transitions);
+    assert!(report.valves.iter().all(|v| v.closed_at_end));
+    let c1_ex1: Vec<f64> = report
+        .events
+        .iter()
+        .filter(|e| e.valve == "c1.ex1" && e.kind == EventKind::Open)
+        .map(|e| e.gas_force_n)
+        .collect();
+    assert_eq!(c1_ex1.len(), 12);
+    assert!(
+        c1_ex1.iter().all(|&f| f > 0.0 && f <= 285.0 + 1e-6),
+        "{c1_ex1:?}"
+    );
+    let distinct = c1_ex1.iter().filter(|&&f| f != c1_ex1[0]).count();
+    assert!(
+        distinct > 0,
+        "the blowdown changes along the ramp: {c1_ex1:?}"
+    );
+    // One design for the intake valves, one per distinct blowdown.
+    assert!(cache.len() > 2, "{} designs", cache.len());
 }

@@ -301,6 +301,14 @@ pub enum RunError {
     /// The controller could not be designed for the scenario's model.
     #[error("designing the controller for the scenario's model")]
     Design(#[from] DesignError),
+    /// A session cannot enter a world that differs from its own in more than the gas force.
+    #[error(
+        "a session can move only to a world that differs in its gas force, not to scenario {to:?}"
+    )]
+    OtherWorld { to: String },
+    /// The controller could not take the other world's design.
+    #[error(transparent)]
+    Retarget(#[from] camless_control::RetargetError),
 }
 
 /// How a transition failed; several can hold at once.
@@ -586,6 +594,25 @@ impl<'a> Session<'a> {
             deadlines_s: None,
             timing_gap_m: None,
         })
+    }
+
+    /// Moves this valve into `bench`'s world: its gas force, and its controller's configuration
+    /// and design (planned for that gas force), keeping the plant's state, the sensors, the
+    /// clock and what the controller has learned. The world must differ from the session's
+    /// only in its gas force (true and told): an engine's exhaust valve whose blowdown changes
+    /// between events. Only between transitions.
+    pub fn enter(&mut self, bench: &Testbench<'a>) -> Result<(), RunError> {
+        let mut same = bench.scenario.clone();
+        same.gas = self.scenario.gas.clone();
+        same.model_gas = self.scenario.model_gas.clone();
+        if same != *self.scenario {
+            return Err(RunError::OtherWorld {
+                to: bench.scenario.name.clone(),
+            });
+        }
+        self.ctrl.retarget(bench.config, bench.design.clone())?;
+        self.scenario = bench.scenario;
+        Ok(())
     }
 
     /// Judges lateness by deadlines of its own, from the command [s], one for openings and one

@@ -366,3 +366,70 @@ fn a_session_times_its_transitions_where_they_cross_the_timing_gap() {
         "arriving at {arrive_gap} m"
     );
 }
+
+/// A session moves into a world that differs only in its gas force (an engine's exhaust valve
+/// along a speed ramp): the plant, the clock and the controller's learning carry over, and
+/// the next opening flies the plan for the new gas force. Any other difference is refused.
+#[test]
+fn a_session_enters_a_world_of_another_gas_force_and_no_other() {
+    use camless_physics::Seat;
+    use camless_testbench::runner::DEFAULT_METHOD;
+    let plain = Scenario::paper();
+    let told = scenario(
+        "[gas]\nprofile = [[0.0, 200.0], [2.0, 80.0], [8.0, 0.0]]\n\
+         [model_gas]\nprofile = [[0.0, 200.0], [2.0, 80.0], [8.0, 0.0]]\n",
+    );
+    let plain_bench = camless_testbench::Testbench::new(&plain, ControllerChoice::Lq).unwrap();
+    let gas_bench = camless_testbench::Testbench::new(&told, ControllerChoice::Lq).unwrap();
+    // Reference: the told world's own first opening, from a fresh session.
+    let mut fresh = gas_bench.session(0, DEFAULT_METHOD, Seat::Upper).unwrap();
+    let own = fresh.transition(None);
+    assert!(!own.failures.any(), "{own:?}");
+
+    let mut session = plain_bench.session(0, DEFAULT_METHOD, Seat::Upper).unwrap();
+    let open = session.transition(None);
+    let close = session.transition(None);
+    assert!(
+        !open.failures.any() && !close.failures.any(),
+        "{open:?} {close:?}"
+    );
+    session.enter(&gas_bench).unwrap();
+    let against_gas = session.transition(None);
+    assert!(!against_gas.failures.any(), "{against_gas:?}");
+    // The gas slows the opening, and its plan (pre-charged, planned for the force) is the
+    // told world's: within 0.2 ms of a fresh session's first flight there (this one follows
+    // two transitions, with their sensor noise and what the controller measured of them).
+    let ms = |o: &camless_testbench::TransitionOutcome| o.transition_ms.unwrap();
+    assert!(
+        ms(&against_gas) > ms(&open) + 0.3,
+        "{} {}",
+        ms(&against_gas),
+        ms(&open)
+    );
+    assert!(
+        (ms(&against_gas) - ms(&own)).abs() < 0.2,
+        "{} {}",
+        ms(&against_gas),
+        ms(&own)
+    );
+    assert_eq!(
+        session
+            .controller()
+            .planned_reference(Seat::Lower)
+            .map(|r| r.transition_s),
+        gas_bench
+            .lq_design()
+            .map(|d| d.direction(Seat::Lower).reference.transition_s)
+    );
+
+    let other = scenario("supply_v = 170.0\n");
+    let other_bench = camless_testbench::Testbench::new(&other, ControllerChoice::Lq).unwrap();
+    let err = session.enter(&other_bench).unwrap_err();
+    assert!(
+        err.to_string().contains("differs in its gas force"),
+        "{err}"
+    );
+    let open_loop_bench = camless_testbench::Testbench::new(&plain, open_loop(1.1)).unwrap();
+    let err = session.enter(&open_loop_bench).unwrap_err();
+    assert!(err.to_string().contains("another kind"), "{err}");
+}
