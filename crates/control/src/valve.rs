@@ -58,6 +58,10 @@ pub struct LqSettings {
     pub pace_mark_m: f64,
     /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
     pub capture_velocity_mps: f64,
+    /// The capture speed of an opening planned against a gas force [m/s]: the gas pushes a
+    /// slow armature back, so a stall must be caught at a higher speed than without it (an
+    /// engine's soft landings without gas capture lower, `capture_velocity_mps`).
+    pub gas_capture_velocity_mps: f64,
     /// Closer to the seat than this, the capture rule applies [m]: beyond the near stage, so
     /// that an exhaust opening that meets more gas than it was told and stalls up to 1 mm off
     /// the seat is still pulled in (a flight on plan is far faster than the capture speed there).
@@ -73,6 +77,9 @@ pub struct LqSettings {
     /// the flux away (one faster than planned, an exhaust valve the blowdown pushed less than
     /// expected) would touch without the force to stay, and bounce.
     pub floor_gap_m: f64,
+    /// The floor's gap for an opening planned against a gas force [m]: with the gas pushing
+    /// back, a touch without the holding force bounces off.
+    pub gas_floor_gap_m: f64,
     /// The floor's force as a multiple of the model's springs there: the plant's magnet may be
     /// a few percent weaker than the model's (the paper scenario spreads it by 5 %), and a
     /// floor at the bare balance let one engine valve of five seeds bounce on 3 of 200
@@ -109,9 +116,11 @@ impl Default for LqSettings {
             gas_switch_gap_m: 1.0e-3,
             pace_mark_m: 2.0e-3,
             capture_velocity_mps: 0.2,
+            gas_capture_velocity_mps: 0.2,
             capture_gap_m: 1.0e-3,
             capture_fraction_of_plan: 0.5,
             floor_gap_m: 45e-6,
+            gas_floor_gap_m: 45e-6,
             floor_margin: 1.05,
             observer: ObserverGains::default(),
             learning: false,
@@ -215,6 +224,10 @@ pub struct DirectionDesign {
     /// Catching-coil gap below which the near gains apply [m]: the settings' switch gap, or
     /// their gas switch gap for an opening planned against a gas force.
     pub switch_gap_m: f64,
+    /// The capture speed [m/s] and the flux floor's gap [m] of this direction: the settings',
+    /// or their gas ones for an opening planned against a gas force.
+    pub capture_velocity_mps: f64,
+    pub floor_gap_m: f64,
 }
 
 /// The design of an LQ controller for one model: both directions. Shared between controllers
@@ -243,11 +256,19 @@ impl LqDesign {
     ) -> Result<Self, DesignError> {
         let dt = 1.0 / sample_hz;
         let one = |to: Seat| -> Result<DirectionDesign, DesignError> {
-            let switch_gap_m = match to {
-                Seat::Lower if settings.plan.opening_gas.expects_force() => {
-                    settings.gas_switch_gap_m
-                }
-                _ => settings.switch_gap_m,
+            let against_gas = to == Seat::Lower && settings.plan.opening_gas.expects_force();
+            let (switch_gap_m, capture_velocity_mps, floor_gap_m) = if against_gas {
+                (
+                    settings.gas_switch_gap_m,
+                    settings.gas_capture_velocity_mps,
+                    settings.gas_floor_gap_m,
+                )
+            } else {
+                (
+                    settings.switch_gap_m,
+                    settings.capture_velocity_mps,
+                    settings.floor_gap_m,
+                )
             };
             let first_loop = FluxLoop {
                 dt_s: dt,
@@ -286,6 +307,8 @@ impl LqDesign {
                 far,
                 near,
                 switch_gap_m,
+                capture_velocity_mps,
+                floor_gap_m,
             })
         };
         Ok(Self {
@@ -1046,7 +1069,7 @@ impl ValveController {
         // The floor holds where the armature is when this command begins to act, against the
         // flux then: a fast approach is inside the floor's gap a sample before the estimate is.
         let gap_then = z0 - s_then;
-        if self.motion_seen && gap_then < settings.floor_gap_m {
+        if self.motion_seen && gap_then < dir.floor_gap_m {
             let springs = settings.floor_margin
                 * 2.0
                 * self.model.mechanical.spring_n_per_m
@@ -1063,7 +1086,7 @@ impl ValveController {
         if self.flight.capturing
             || (gap_hat < settings.capture_gap_m
                 && self.motion_seen
-                && (v_hat < settings.capture_velocity_mps
+                && (v_hat < dir.capture_velocity_mps
                     || v_hat < settings.capture_fraction_of_plan * v_ref))
         {
             self.flight.capturing = true;

@@ -153,13 +153,46 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// landing until it flies instead of creeping (0.45 m/s, docs/control.md).
 pub const ENGINE_OPENING_PLAN_CONTACT_MPS: f64 = 0.15;
 
+/// The contact velocity an engine valve's closing plan asks for [m/s], below the bench
+/// controller's 0.2 m/s (timed at the checking lift, a closing's touch costs no timing however
+/// soft): with the softer capture and floor of [`engine_controller_config`] the I4 at
+/// 1500 rpm, load 0.6, 200 cycles lands its closings at 0.12-0.16 m/s (docs/sim.md). At 0.1
+/// m/s one exhaust closing of seed 3 (`lq-learn`, cycle 0) stalled and came 1 ms late.
+pub const ENGINE_CLOSING_PLAN_CONTACT_MPS: f64 = 0.15;
+
+/// An engine valve's capture speed without gas [m/s]: a stall inside 1 mm of the seat is
+/// caught at 0.1 m/s instead of the bench's 0.2, which pulled soft landings in hard; openings
+/// against the blowdown keep 0.2 (`LqSettings::gas_capture_velocity_mps`: at 0.1 the
+/// full-load exhaust openings fail, 53 of 1200 transitions in 60 cycles of seed 1).
+pub const ENGINE_CAPTURE_VELOCITY_MPS: f64 = 0.1;
+
+/// An engine valve's flux-floor gap without gas [m]: the floor holds the magnet above the
+/// springs only over the last 20 um instead of the bench's 45 um, which braked soft landings
+/// into the seat; without it (0) some plants' intake valves bounced (seed 4: 7 of 6400).
+pub const ENGINE_FLOOR_GAP_M: f64 = 20e-6;
+
+/// Inside this gap an engine valve's observer reads the gap from the coil current too
+/// (`observer::SelfSensing`, docs/control.md "Noise near the seat"): the velocity estimate's
+/// noise drives the catching flux there.
+pub const ENGINE_SELF_SENSING_GAP_M: f64 = 0.5e-3;
+
 /// The controller configuration of an engine valve: `controller`'s, its openings planned at
-/// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] (its closings keep the controller's own plan: timed at
-/// the checking lift, a closing's touch costs no timing however soft).
+/// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] and its closings at [`ENGINE_CLOSING_PLAN_CONTACT_MPS`],
+/// the softer capture and floor of transitions without gas, and self-sensing near the seat
+/// (an LQ controller; open loop unchanged). What these bought (docs/sim.md, 2026-12-24): the
+/// I4 at 1500 rpm, load 0.6, 200 cycles, seeds 1-5, from 0.238-0.278 to 0.202-0.235 m/s with
+/// `lq` and to 0.144-0.161 with `lq-learn` (0.177 seed 1 before), no transition failing.
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
     let mut config = controller.config();
     if let ControllerKind::Lq(settings) = &mut config.kind {
         settings.plan.opening_contact_velocity_mps = Some(ENGINE_OPENING_PLAN_CONTACT_MPS);
+        settings.plan.contact_velocity_mps = ENGINE_CLOSING_PLAN_CONTACT_MPS;
+        settings.capture_velocity_mps = ENGINE_CAPTURE_VELOCITY_MPS;
+        settings.floor_gap_m = ENGINE_FLOOR_GAP_M;
+        settings.observer.self_sensing = Some(camless_control::observer::SelfSensing {
+            gap_m: ENGINE_SELF_SENSING_GAP_M,
+            ..Default::default()
+        });
     }
     config
 }

@@ -6,8 +6,8 @@
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
 //! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
-//! floor_um, floor_margin, switch_mm, gas_switch_mm (the switch gap of an opening planned against
-//! gas), near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
+//! floor_um, floor_margin, switch_mm, gas_switch_mm, gas_capture, gas_floor_um (the switch gap,
+//! capture speed and floor gap of an opening planned against gas), near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
 //! obs_i (observer current correction 1/s), self_sense_mm (self-sensing gap, 0 for none),
 //! target (learning m/s), gain (learning). `--poles` prints, along the opening plan, the poles of
 //! the catching dynamics linearised in flux coordinates, the current's change with the gap at
@@ -63,6 +63,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
+                "gas_capture" => s.gas_capture_velocity_mps = *v,
+                "gas_floor_um" => s.gas_floor_gap_m = v * 1e-6,
                 "capture_mm" => s.capture_gap_m = v * 1e-3,
                 "capture_fraction" => s.capture_fraction_of_plan = *v,
                 "floor_um" => s.floor_gap_m = v * 1e-6,
