@@ -192,6 +192,28 @@ fn unknown_and_missing_fields_and_bad_enums_are_rejected() {
     assert_ne!(rule, DEFAULT_I4_TOML);
     let err = EngineConfig::from_toml_str(&rule).unwrap_err();
     assert!(err.to_string().contains("centered"), "{err}");
+    // strategy.beyond_catch: optional (limit_load), two rules, anything else named.
+    let bad = DEFAULT_I4_TOML.replace("beyond_catch = \"limit_load\"", "beyond_catch = \"fly\"");
+    assert_ne!(bad, DEFAULT_I4_TOML);
+    let err = EngineConfig::from_toml_str(&bad).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains("fly") && text.contains("limit_load") && text.contains("skip"),
+        "{text}"
+    );
+    let skip = DEFAULT_I4_TOML.replace("beyond_catch = \"limit_load\"", "beyond_catch = \"skip\"");
+    let c = EngineConfig::from_toml_str(&skip).unwrap();
+    assert_eq!(
+        c.strategy.beyond_catch,
+        camless_engine::BeyondCatchRule::Skip
+    );
+    let older = DEFAULT_I4_TOML.replace("beyond_catch = \"limit_load\"\n", "");
+    assert_ne!(older, DEFAULT_I4_TOML);
+    let c = EngineConfig::from_toml_str(&older).unwrap();
+    assert_eq!(
+        c.strategy.beyond_catch,
+        camless_engine::BeyondCatchRule::LimitLoad
+    );
     let err = EngineConfig::from_toml_str("name = \"x\"").unwrap_err();
     assert!(matches!(err, ConfigError::Parse(_)), "{err}");
 }

@@ -688,3 +688,24 @@ fn a_requested_evo_beyond_the_ceiling_opens_later_where_the_expanding_gas_allows
     )));
     assert_exhaust_long_enough_for_its_own_blowdown(&c, &plan);
 }
+
+/// The scheduler keeps its exhaust placements and load limits between plans; a plan made from
+/// them is the plan a fresh scheduler makes, at every speed of a sweep and again after it.
+#[test]
+fn remembered_placements_give_the_plans_of_a_fresh_scheduler() {
+    let c = EngineConfig::default();
+    let kept = scheduler(c.clone());
+    let speeds = [1500.0, 3500.0, 4000.0, 5000.0, 6000.0];
+    let first: Vec<_> = speeds
+        .iter()
+        .map(|&rpm| kept.plan(3, at(rpm, 1.0)).unwrap())
+        .collect();
+    for (k, &rpm) in speeds.iter().enumerate().rev() {
+        let again = kept.plan(3, at(rpm, 1.0)).unwrap();
+        let fresh = scheduler(c.clone()).plan(3, at(rpm, 1.0)).unwrap();
+        assert_eq!(again, fresh, "{rpm} rpm");
+        assert_eq!(first[k], fresh, "{rpm} rpm");
+    }
+    // A clone carries what it remembered and plans the same.
+    assert_eq!(kept.clone().plan(3, at(4000.0, 1.0)).unwrap(), first[2]);
+}
