@@ -8,8 +8,10 @@
 //! time is that of one tick averaged over the whole flight.
 #![allow(clippy::unwrap_used)]
 
+use camless_control::observer::SelfSensing;
 use camless_control::{
-    ControllerConfig, ControllerKind, Measurement, OpenLoopCatch, Phase, Seat, ValveController,
+    ControllerConfig, ControllerKind, LqSettings, Measurement, OpenLoopCatch, Phase, Seat,
+    ValveController,
 };
 use camless_physics::{
     Actuator, ActuatorParams, ActuatorState, CoilDriver, DriveMode, Method, PlantInput, Sensor,
@@ -99,8 +101,17 @@ fn bench_snapshots(g: &mut BenchmarkGroup<'_, WallTime>, name: &str, snapshots: 
 fn tick(c: &mut Criterion) {
     let (lq_flight, holding) = record(ControllerKind::lq());
     let (open_loop_flight, _) = record(ControllerKind::OpenLoop(OpenLoopCatch::default()));
+    // The engine valves' observer: self-sensing inside 0.5 mm (the coil current read as a gap
+    // and fused with the position sensor).
+    let mut sensing = LqSettings::default();
+    sensing.observer.self_sensing = Some(SelfSensing {
+        gap_m: 0.5e-3,
+        ..SelfSensing::default()
+    });
+    let (self_sensing_flight, _) = record(ControllerKind::Lq(sensing));
     let mut g = c.benchmark_group("tick");
     bench_snapshots(&mut g, "lq_flight", &lq_flight);
+    bench_snapshots(&mut g, "lq_flight_self_sensing", &self_sensing_flight);
     bench_snapshots(&mut g, "open_loop_flight", &open_loop_flight);
     // Holding (either kind: the PI current loop only) on the upper seat, no transition pending.
     bench_snapshots(&mut g, "holding", std::slice::from_ref(&holding));

@@ -4,9 +4,10 @@
 //! (an instrumented `System`, so no unsafe code here: the workspace forbids it).
 #![allow(clippy::unwrap_used)]
 
+use camless_control::observer::SelfSensing;
 use camless_control::{
-    CoilCommand, ControllerConfig, ControllerKind, Measurement, OpenLoopCatch, Phase, Seat,
-    ValveController,
+    CoilCommand, ControllerConfig, ControllerKind, LqSettings, Measurement, OpenLoopCatch, Phase,
+    Seat, ValveController,
 };
 use camless_physics::{
     Actuator, ActuatorParams, ActuatorState, CoilDriver, Contact, DriveMode, Method, PlantInput,
@@ -122,7 +123,18 @@ fn a_controller_tick_allocates_nothing() {
     counter_sees_an_allocation();
     let lq = ControllerKind::lq();
     let open_loop = ControllerKind::OpenLoop(OpenLoopCatch::default());
-    for (name, kind) in [("lq", lq), ("open loop", open_loop)] {
+    // The engine valves' observer reads the gap from the coil current near the seat.
+    let mut sensing = LqSettings::default();
+    sensing.observer.self_sensing = Some(SelfSensing {
+        gap_m: 0.5e-3,
+        ..SelfSensing::default()
+    });
+    let self_sensing = ControllerKind::Lq(sensing);
+    for (name, kind) in [
+        ("lq", lq),
+        ("lq with self-sensing", self_sensing),
+        ("open loop", open_loop),
+    ] {
         flight_ticks_allocate_nothing(name, kind);
         repeated_flight_ticks_allocate_nothing(name, kind);
         a_whole_transition_allocates_nothing(name, kind);
