@@ -974,9 +974,9 @@ fn percent(num: u64, den: u64) -> f64 {
 }
 
 fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Result<()> {
-    let line = |cols: [&str; 14]| {
+    let line = |cols: [&str; 15]| {
         format!(
-            "{:>7} {:>6} {:>10} {:>9} {:>8} {:>7} {:>7} {:>9} {:>13} {:>6} {:>8} {:>8} {:>9} {:>8}",
+            "{:>7} {:>6} {:>10} {:>9} {:>8} {:>7} {:>7} {:>9} {:>13} {:>6} {:>8} {:>8} {:>9} {:>8} {:>9}",
             cols[0],
             cols[1],
             cols[2],
@@ -990,7 +990,8 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
             cols[10],
             cols[11],
             cols[12],
-            cols[13]
+            cols[13],
+            cols[14]
         )
     };
     writeln!(
@@ -1011,12 +1012,13 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
             "v max",
             "|err| p99",
             "E/event",
+            "cyl load",
         ])
     )?;
     writeln!(
         out,
         "{}",
-        line(["", "", "", "", "", "", "", "", "", "", "[m/s]", "[m/s]", "[deg]", "[J]"])
+        line(["", "", "", "", "", "", "", "", "", "", "[m/s]", "[m/s]", "[deg]", "[J]", "min"])
     )?;
     for r in reports {
         let t = &r.total;
@@ -1040,6 +1042,7 @@ fn print_sweep_table(out: &mut impl Write, reports: &[SimReport]) -> std::io::Re
                 &opt(t.contact_velocity_max_mps, 4),
                 &opt(t.timing_error_p99_deg, 3),
                 &opt(t.energy_per_event_j, 3),
+                &opt(r.lowest_cylinder_load, 3),
             ])
         )?;
     }
@@ -1128,9 +1131,18 @@ fn sweep_figure(reports: &[SimReport], first: Option<f64>) -> TimeTraces {
         palette(4),
         series(&|r| nan(r.total.energy_per_event_j)),
     );
+    // What the scheduler left of the load: below the load asked where the exhaust could not be
+    // placed against the full blowdown, nothing where every cylinder was skipped.
+    let cylinder_load = sweep_series(
+        Panel::new("cylinder load").y_range(0.0, 1.05),
+        "lowest cylinder load planned",
+        palette(3),
+        series(&|r| nan(r.lowest_cylinder_load)),
+    );
     for panel in [share, velocity, timing, energy] {
         fig = fig.panel(fitted(panel));
     }
+    fig = fig.panel(cylinder_load);
     if let Some(rpm) = first {
         fig = fig.marker(rpm, format!("first infeasible events ({rpm} rpm)"));
     }

@@ -243,6 +243,8 @@ fn rpm_sweep_table_says_where_events_become_infeasible_with_events_and_plot() {
             "contact velocity [m/s]",
             "timing error |err| p99 [deg]",
             "energy per event [J]",
+            "cylinder load",
+            "lowest cylinder load planned",
             "first infeasible events (4500 rpm)",
         ],
     );

@@ -331,6 +331,10 @@ pub struct SimReport {
     pub deactivated_cylinders: Vec<u32>,
     /// The scheduler's summary line (`Diagnostics` as displayed).
     pub scheduler: String,
+    /// The lowest load the scheduler planned a firing cylinder at over the run (`load` times
+    /// n / active where nothing was limited; less where `strategy.beyond_catch` limited it;
+    /// `None` where no cylinder fired: all deactivated or skipped).
+    pub lowest_cylinder_load: Option<f64>,
     pub valves: Vec<ValveReport>,
     /// Every valve pooled.
     pub total: Figures,
@@ -436,6 +440,14 @@ pub fn simulate_speed(
         })
         .collect::<Result<_, _>>()?;
     let diagnostics: &Diagnostics = scheduler.diagnostics();
+    let lowest_cylinder_load = plans
+        .iter()
+        .flat_map(|p| {
+            (0..p.cylinder_load.len())
+                .filter(|&c| !p.deactivated[c] && !p.skipped[c])
+                .map(|c| p.cylinder_load[c])
+        })
+        .reduce(f64::min);
     let ids = config.valve_ids();
     let n = ids.len();
 
@@ -660,6 +672,7 @@ pub fn simulate_speed(
             .map(|(c, _)| c as u32 + 1)
             .collect(),
         scheduler: diagnostics.to_string(),
+        lowest_cylinder_load,
         valves,
         total,
         events,

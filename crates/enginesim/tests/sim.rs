@@ -458,3 +458,18 @@ fn a_speed_ramp_through_the_degraded_range_flies_each_event_against_its_own_blow
     // One design for the intake valves, one per distinct blowdown.
     assert!(cache.len() > 2, "{} designs", cache.len());
 }
+
+#[test]
+fn the_report_says_how_far_the_scheduler_limited_the_load() {
+    // 1500 rpm: the full load flown; 4000 rpm: limited; 6000 rpm: no cylinder fires.
+    let low = run_seeded(1500.0, 1.0, 1, 1);
+    assert_eq!(low.lowest_cylinder_load, Some(1.0));
+    let limited = run_seeded(4000.0, 1.0, 1, 1);
+    let load = limited.lowest_cylinder_load.expect("a firing cylinder");
+    assert!((0.5..0.95).contains(&load), "{load}");
+    let none = run_seeded(6000.0, 1.0, 1, 1);
+    assert_eq!(none.lowest_cylinder_load, None);
+    // Deactivated cylinders do not count: at load 0.2 the two firing ones carry 0.4.
+    let light = run_seeded(1500.0, 0.2, 1, 1);
+    assert!((light.lowest_cylinder_load.expect("firing") - 0.4).abs() < 1e-12);
+}
