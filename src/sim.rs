@@ -325,6 +325,19 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
         ControllerArg::Lq => ControllerChoice::Lq,
         ControllerArg::LqLearn => ControllerChoice::LqLearn,
     };
+    if let Some(path) = &source.path {
+        // The scheduler's feasibility rule is the nominal actuator's, measured on it
+        // (benches/exhaust-opening.py): say so rather than plan silently with it.
+        let t = ValveTiming::default();
+        eprintln!(
+            "note: the scheduler plans with the nominal actuator's valve timing ({:.2} ms transitions, exhaust openings of {:.2} ms + {:.1} us/N of blowdown, at most {:.0} N), not one measured on {} (docs/engine.md, \"Known limits\")",
+            t.transition_s * 1e3,
+            t.exhaust_opening_s * 1e3,
+            t.exhaust_opening_s_per_n * 1e6,
+            t.max_blowdown_n,
+            path.display()
+        );
+    }
     let setup = Setup {
         config,
         engine_from,

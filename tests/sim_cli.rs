@@ -446,3 +446,22 @@ fn a_speed_profile_drives_the_crank_and_the_plans() {
         "{err}"
     );
 }
+
+/// The scheduler's valve timing is the nominal actuator's: a simulation of another actuator
+/// (`--params`) says so on stderr, and its output is made all the same.
+#[test]
+fn a_params_actuator_is_told_the_scheduler_plans_with_the_nominal_timing() {
+    let params = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/config/actuator.toml");
+    let o = camless(&[
+        "--params", params, "sim", "--rpm", "1500", "--load", "0.6", "--cycles", "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("nominal actuator's valve timing") && err.contains("actuator.toml"),
+        "{err}"
+    );
+    assert!(stdout(&o).contains("engine "), "{}", stdout(&o));
+    let plain = camless(&["sim", "--rpm", "1500", "--load", "0.6", "--cycles", "1"]);
+    assert!(plain.stderr.is_empty(), "{}", stderr(&plain));
+}
