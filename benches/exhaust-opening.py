@@ -2,7 +2,8 @@
 """How long an exhaust opening takes against the blowdown, and up to which blowdown it lands.
 
 The scheduler's `ValveTiming` (exhaust_opening_s + exhaust_opening_s_per_n * blowdown, and
-max_blowdown_n) comes from this table (docs/engine.md, "Feasibility").
+max_blowdown_n) comes from this table (docs/engine.md, "Feasibility"); an engine file's
+`[valve_timing]` table takes the numbers measured for another build or engine.
 
 For each load of the I4 at 1500 rpm (no event infeasible there), and for full load with the
 full-load EVO pressure raised (more blowdown than the I4 has, as a degraded earlier EVO or a

@@ -325,12 +325,13 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
         ControllerArg::Lq => ControllerChoice::Lq,
         ControllerArg::LqLearn => ControllerChoice::LqLearn,
     };
-    if let Some(path) = &source.path {
-        // The scheduler's feasibility rule is the nominal actuator's, measured on it
-        // (benches/exhaust-opening.py): say so rather than plan silently with it.
+    if let (Some(path), None) = (&source.path, &config.valve_timing) {
+        // The scheduler's feasibility rule is the nominal actuator's unless the engine file
+        // has its own (`[valve_timing]`, benches/exhaust-opening.py): say so rather than plan
+        // silently with it.
         let t = ValveTiming::default();
         eprintln!(
-            "note: the scheduler plans with the nominal actuator's valve timing ({:.2} ms transitions, exhaust openings of {:.2} ms + {:.1} us/N of blowdown, at most {:.0} N), not one measured on {} (docs/engine.md, \"Known limits\")",
+            "note: the scheduler plans with the nominal actuator's valve timing ({:.2} ms transitions, exhaust openings of {:.2} ms + {:.1} us/N of blowdown, at most {:.0} N), not one measured on {}; an engine file's [valve_timing] table sets it (docs/engine.md)",
             t.transition_s * 1e3,
             t.exhaust_opening_s * 1e3,
             t.exhaust_opening_s_per_n * 1e6,
@@ -921,10 +922,10 @@ fn run_sweep(
             writeln!(out, "{line}")?;
         }
     }
-    // The rule as the scheduler applied it (the timing it plans with is the default one,
-    // as in `camless_enginesim::simulate`), against the blowdown at the base EVO of the most
-    // loaded cylinder.
-    let timing = ValveTiming::default();
+    // The rule as the scheduler applied it (the engine's valve timing, as in
+    // `camless_enginesim::simulate`), against the blowdown at the base EVO of the most loaded
+    // cylinder.
+    let timing = config.valve_timing();
     let dwell_s = config.strategy.min_dwell_ms * 1e-3;
     let cylinder_load = config
         .cylinder_loads(r0.load)

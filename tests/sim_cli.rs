@@ -464,4 +464,35 @@ fn a_params_actuator_is_told_the_scheduler_plans_with_the_nominal_timing() {
     assert!(stdout(&o).contains("engine "), "{}", stdout(&o));
     let plain = camless(&["sim", "--rpm", "1500", "--load", "0.6", "--cycles", "1"]);
     assert!(plain.stderr.is_empty(), "{}", stderr(&plain));
+    // An engine file with its own [valve_timing] is planned with that: no note.
+    let dir = tempfile::tempdir().unwrap();
+    let engine = dir.path().join("i4-timed.toml");
+    let i4 = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/config/i4.toml"
+    ))
+    .unwrap();
+    std::fs::write(
+        &engine,
+        format!(
+            "{i4}\n[valve_timing]\ntransition_ms = 3.6\nrelease_delay_ms = 0.2\n\
+             exhaust_opening_ms = 3.85\nexhaust_opening_us_per_n = 13.3\nmax_blowdown_n = 285.0\n"
+        ),
+    )
+    .unwrap();
+    let timed = camless(&[
+        "--params",
+        params,
+        "sim",
+        "--engine",
+        engine.to_str().unwrap(),
+        "--rpm",
+        "1500",
+        "--load",
+        "0.6",
+        "--cycles",
+        "1",
+    ]);
+    assert!(timed.status.success(), "{}", stderr(&timed));
+    assert!(timed.stderr.is_empty(), "{}", stderr(&timed));
 }

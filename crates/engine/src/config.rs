@@ -19,6 +19,8 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+use crate::schedule::ValveTiming;
+
 /// `deploy/config/i4.toml`, the default engine, embedded at build time.
 pub const DEFAULT_I4_TOML: &str = include_str!("../../../deploy/config/i4.toml");
 
@@ -47,6 +49,39 @@ pub struct EngineConfig {
     pub speed: SpeedRange,
     pub strategy: Strategy,
     pub exhaust_gas: ExhaustGas,
+    /// The valve side's timing the scheduler plans with (optional; absent: the nominal
+    /// actuator's, [`ValveTiming::default`]): for another actuator, measured with
+    /// `benches/exhaust-opening.py`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub valve_timing: Option<ValveTimingConfig>,
+}
+
+/// The `[valve_timing]` table of an engine file: [`ValveTiming`] in the file's units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValveTimingConfig {
+    /// One transition, seat to seat [ms]: every closing, and an intake opening.
+    pub transition_ms: f64,
+    /// From the release command to the valve leaving its seat [ms].
+    pub release_delay_ms: f64,
+    /// An exhaust opening against no blowdown [ms].
+    pub exhaust_opening_ms: f64,
+    /// How much longer an exhaust opening takes per newton of blowdown at EVO [us/N].
+    pub exhaust_opening_us_per_n: f64,
+    /// The largest blowdown at EVO the exhaust valves land against [N].
+    pub max_blowdown_n: f64,
+}
+
+impl From<ValveTimingConfig> for ValveTiming {
+    fn from(c: ValveTimingConfig) -> Self {
+        Self {
+            transition_s: c.transition_ms * 1e-3,
+            release_delay_s: c.release_delay_ms * 1e-3,
+            exhaust_opening_s: c.exhaust_opening_ms * 1e-3,
+            exhaust_opening_s_per_n: c.exhaust_opening_us_per_n * 1e-6,
+            max_blowdown_n: c.max_blowdown_n,
+        }
+    }
 }
 
 /// Cylinder arrangement.
@@ -370,7 +405,56 @@ impl EngineConfig {
             ));
         }
         self.validate_strategy()?;
-        self.validate_gas()
+        self.validate_gas()?;
+        self.validate_valve_timing()
+    }
+
+    /// The valve timing the scheduler plans with: the file's `[valve_timing]`, or the nominal
+    /// actuator's.
+    pub fn valve_timing(&self) -> ValveTiming {
+        self.valve_timing
+            .map_or_else(ValveTiming::default, ValveTiming::from)
+    }
+
+    fn validate_valve_timing(&self) -> Result<(), ConfigError> {
+        let Some(c) = self.valve_timing else {
+            return Ok(());
+        };
+        check(
+            "valve_timing.transition_ms",
+            c.transition_ms,
+            0.5,
+            20.0,
+            "ms",
+        )?;
+        check(
+            "valve_timing.release_delay_ms",
+            c.release_delay_ms,
+            0.0,
+            5.0,
+            "ms",
+        )?;
+        check(
+            "valve_timing.exhaust_opening_ms",
+            c.exhaust_opening_ms,
+            0.5,
+            20.0,
+            "ms",
+        )?;
+        check(
+            "valve_timing.exhaust_opening_us_per_n",
+            c.exhaust_opening_us_per_n,
+            0.0,
+            100.0,
+            "us/N",
+        )?;
+        check(
+            "valve_timing.max_blowdown_n",
+            c.max_blowdown_n,
+            0.0,
+            20_000.0,
+            "N",
+        )
     }
 
     fn validate_layout(&self) -> Result<(), ConfigError> {

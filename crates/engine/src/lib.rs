@@ -15,8 +15,8 @@ pub mod schedule;
 pub use clearance::{check_event, piston_drop_mm, ClearanceCheck, ClosestApproach, EventLift};
 pub use config::{
     BaseTiming, BeyondCatchRule, ConfigError, Deactivation, Degrade, EarlyIvc, EngineConfig,
-    ExhaustGas, Geometry, Infeasible, Layout, SpeedRange, Strategy, ValveId, ValveKind, Valves,
-    CYCLE_DEG, DEFAULT_CHECKING_LIFT_MM, DEFAULT_I4_TOML,
+    ExhaustGas, Geometry, Infeasible, Layout, SpeedRange, Strategy, ValveId, ValveKind,
+    ValveTimingConfig, Valves, CYCLE_DEG, DEFAULT_CHECKING_LIFT_MM, DEFAULT_I4_TOML,
 };
 pub use crank::{deg_to_s, s_to_deg, Crank, CrankState, ProfileError, SpeedProfile};
 pub use gas::Blowdown;

@@ -217,3 +217,32 @@ fn unknown_and_missing_fields_and_bad_enums_are_rejected() {
     let err = EngineConfig::from_toml_str("name = \"x\"").unwrap_err();
     assert!(matches!(err, ConfigError::Parse(_)), "{err}");
 }
+
+#[test]
+fn an_engine_file_can_carry_the_valve_timing_the_scheduler_plans_with() {
+    // Absent: the nominal actuator's.
+    let c = EngineConfig::default();
+    assert_eq!(c.valve_timing, None);
+    assert_eq!(c.valve_timing(), camless_engine::ValveTiming::default());
+    let table = "\n[valve_timing]\ntransition_ms = 3.2\nrelease_delay_ms = 0.25\n\
+                 exhaust_opening_ms = 4.0\nexhaust_opening_us_per_n = 10.0\nmax_blowdown_n = 400.0\n";
+    let text = format!("{DEFAULT_I4_TOML}{table}");
+    let c = EngineConfig::from_toml_str(&text).unwrap();
+    let t = c.valve_timing();
+    assert!((t.transition_s - 3.2e-3).abs() < 1e-15);
+    assert!((t.release_delay_s - 0.25e-3).abs() < 1e-15);
+    assert!((t.exhaust_opening_s - 4.0e-3).abs() < 1e-15);
+    assert!((t.exhaust_opening_s_per_n - 10e-6).abs() < 1e-18);
+    assert_eq!(t.max_blowdown_n, 400.0);
+    // It survives the round trip, and a bad value is named with its range.
+    assert_eq!(EngineConfig::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    let bad = text.replace("max_blowdown_n = 400.0", "max_blowdown_n = -1.0");
+    let err = EngineConfig::from_toml_str(&bad).unwrap_err().to_string();
+    assert!(
+        err.contains("valve_timing.max_blowdown_n") && err.contains("-1"),
+        "{err}"
+    );
+    let typo = text.replace("transition_ms", "transition_s");
+    let err = EngineConfig::from_toml_str(&typo).unwrap_err().to_string();
+    assert!(err.contains("transition_s"), "{err}");
+}

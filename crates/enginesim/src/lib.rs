@@ -20,7 +20,7 @@
 
 use camless_engine::{
     Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError, ScheduleError,
-    Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG,
+    Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, CYCLE_DEG,
 };
 use camless_physics::Seat;
 use camless_testbench::{
@@ -425,8 +425,7 @@ pub fn simulate_speed(
             expected: format!("in 1..={MAX_CYCLES}"),
         });
     }
-    let defaults = ValveTiming::default();
-    let mut scheduler = Scheduler::new(config.clone(), defaults)?;
+    let mut scheduler = Scheduler::new(config.clone(), config.valve_timing())?;
     let crank = Crank::new(speed)?;
     crank.check_range(&config.speed)?;
     let plans: Vec<CyclePlan> = (0..op.cycles)

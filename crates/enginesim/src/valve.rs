@@ -95,7 +95,7 @@ pub fn first_planned_gas(
     cycles: u64,
     index: usize,
 ) -> Result<Option<Blowdown>, ScheduleError> {
-    let mut scheduler = Scheduler::new(config.clone(), ValveTiming::default())?;
+    let mut scheduler = Scheduler::new(config.clone(), config.valve_timing())?;
     for c in 0..cycles {
         let plan = scheduler.plan_cycle(c, point)?;
         if let Some(cmd) = plan.commands.iter().find(|c| c.valve_index == index) {

@@ -473,3 +473,34 @@ fn the_report_says_how_far_the_scheduler_limited_the_load() {
     let light = run_seeded(1500.0, 0.2, 1, 1);
     assert!((light.lowest_cylinder_load.expect("firing") - 0.4).abs() < 1e-12);
 }
+
+/// The simulation's scheduler plans with the engine file's valve timing: with the fixed 5.5 ms
+/// exhaust opening of before and no ceiling, the full-load exhaust at 3500 rpm is feasible
+/// again (and its closings late); with the default timing it is degraded.
+#[test]
+fn the_scheduler_plans_with_the_engine_files_valve_timing() {
+    let mut config = EngineConfig::default();
+    let run = |config: &EngineConfig| {
+        simulate(
+            config,
+            &Scenario::paper(),
+            ControllerChoice::Lq,
+            SimOptions {
+                rpm: 3500.0,
+                load: 1.0,
+                cycles: 1,
+                seed: 1,
+            },
+        )
+        .expect("simulation")
+    };
+    assert_eq!(run(&config).total.infeasible, 8, "the 8 exhaust events");
+    config.valve_timing = Some(camless_engine::ValveTimingConfig {
+        transition_ms: 3.6,
+        release_delay_ms: 0.2,
+        exhaust_opening_ms: 5.5,
+        exhaust_opening_us_per_n: 0.0,
+        max_blowdown_n: 20_000.0,
+    });
+    assert_eq!(run(&config).total.infeasible, 0);
+}

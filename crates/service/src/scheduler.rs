@@ -17,7 +17,7 @@ use camless_bus::{
     CrankState, EpochAck, Health, HealthState, Receiver, Sender, SenderGaps, Stream, Transport,
     ValveCommand, ValveEvent, Wake,
 };
-use camless_engine::{OperatingPoint, Scheduler, ValveCounts, ValveKind, ValveTiming, CYCLE_DEG};
+use camless_engine::{OperatingPoint, Scheduler, ValveCounts, ValveKind, CYCLE_DEG};
 use camless_enginesim::{EventRecord, Figures};
 use serde::Serialize;
 
@@ -242,7 +242,7 @@ pub fn run_scheduler<T: Transport>(
 
     // Everyone is there: say so (engine time 0).
     status(&statuses(&valves, &[], false), 0.0);
-    let mut scheduler = Scheduler::new(spec.engine.clone(), ValveTiming::default())?;
+    let mut scheduler = Scheduler::new(spec.engine.clone(), spec.engine.valve_timing())?;
     let point = OperatingPoint {
         rpm: spec.op.rpm,
         load: spec.op.load,
