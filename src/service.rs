@@ -431,6 +431,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     // Everything checked here first, so a bad flag fails once, not in 17 processes.
     let spec = args.run.spec(source)?;
     let bus = args.run.bus()?;
+    crate::sim::note_nominal_timing("camless up", source, &spec.engine);
     if let Some(p) = &args.output.events {
         if p.parent()
             .is_some_and(|d| !d.as_os_str().is_empty() && !d.is_dir())

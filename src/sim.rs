@@ -247,6 +247,24 @@ enum Speeds {
     Profile(SpeedProfile, PathBuf),
 }
 
+/// Says on stderr that the scheduler plans with the nominal actuator's valve timing when the
+/// actuator is another (`--params`) and the engine file has no `[valve_timing]` of its own: the
+/// feasibility rule is measured on the nominal actuator (benches/exhaust-opening.py), so say so
+/// rather than plan silently with it.
+pub(crate) fn note_nominal_timing(who: &str, source: &ParamSource, config: &EngineConfig) {
+    if let (Some(path), None) = (&source.path, &config.valve_timing) {
+        let t = ValveTiming::default();
+        eprintln!(
+            "{who}: note: the scheduler plans with the nominal actuator's valve timing ({:.2} ms transitions, exhaust openings of {:.2} ms + {:.1} us/N of blowdown, at most {:.0} N), not one measured on {}; an engine file's [valve_timing] table sets it (docs/engine.md)",
+            t.transition_s * 1e3,
+            t.exhaust_opening_s * 1e3,
+            t.exhaust_opening_s_per_n * 1e6,
+            t.max_blowdown_n,
+            path.display()
+        );
+    }
+}
+
 /// Everything a simulation needs besides its speed, loaded and checked.
 struct Setup {
     config: EngineConfig,
@@ -325,20 +343,7 @@ pub fn run(source: &ParamSource, args: &SimArgs) -> anyhow::Result<()> {
         ControllerArg::Lq => ControllerChoice::Lq,
         ControllerArg::LqLearn => ControllerChoice::LqLearn,
     };
-    if let (Some(path), None) = (&source.path, &config.valve_timing) {
-        // The scheduler's feasibility rule is the nominal actuator's unless the engine file
-        // has its own (`[valve_timing]`, benches/exhaust-opening.py): say so rather than plan
-        // silently with it.
-        let t = ValveTiming::default();
-        eprintln!(
-            "note: the scheduler plans with the nominal actuator's valve timing ({:.2} ms transitions, exhaust openings of {:.2} ms + {:.1} us/N of blowdown, at most {:.0} N), not one measured on {}; an engine file's [valve_timing] table sets it (docs/engine.md)",
-            t.transition_s * 1e3,
-            t.exhaust_opening_s * 1e3,
-            t.exhaust_opening_s_per_n * 1e6,
-            t.max_blowdown_n,
-            path.display()
-        );
-    }
+    note_nominal_timing("camless sim", source, &config);
     let setup = Setup {
         config,
         engine_from,
