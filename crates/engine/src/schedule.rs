@@ -155,6 +155,7 @@ const BDC_EDGE_BISECTIONS: usize = 24;
 /// the event extended across the gas-exchange TDC, unless the valve would then meet the piston;
 /// then moved towards the TDC-edge placement by the least angle that clears it. At the far
 /// end the TDC edge is the requested one, which the base timing's clearance check passed.
+#[allow(clippy::too_many_arguments)]
 fn bdc_edge_placement(
     cfg: &EngineConfig,
     kind: ValveKind,
@@ -163,6 +164,7 @@ fn bdc_edge_placement(
     needed: f64,
     rpm: f64,
     timing: &ValveTiming,
+    evc_limit: Option<f64>,
 ) -> (f64, f64) {
     let extension = (needed - (close - open)).max(0.0);
     // Shift 0: the BDC edge kept; shift = extension: the TDC edge kept.
@@ -174,6 +176,19 @@ fn bdc_edge_placement(
         let (o, c) = place(shift);
         !check_event(cfg, o, c, rpm, timing.transition_s).interferes
     };
+    // An exhaust event meets the piston with its closing flank: with the latest EVC that
+    // clears it known ([`latest_clear_evc`]), the least shift is the one that closes there.
+    // Checked once (an opening flank moved into the firing TDC's window would meet it too),
+    // else found by the bisection.
+    if let (ValveKind::Exhaust, Some(limit)) = (kind, evc_limit) {
+        if open + needed <= limit {
+            return place(0.0);
+        }
+        let shift = open + needed - limit;
+        if clear(shift) {
+            return place(shift);
+        }
+    }
     if clear(0.0) {
         return place(0.0);
     }
@@ -189,6 +204,48 @@ fn bdc_edge_placement(
     place(hi)
 }
 
+/// [`latest_clear_evc`] where `rule` places by it (`hold_bdc_edge`).
+fn exhaust_evc_limit(
+    cfg: &EngineConfig,
+    rule: Degrade,
+    open: f64,
+    close: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+) -> Option<f64> {
+    (rule == Degrade::HoldBdcEdge).then(|| latest_clear_evc(cfg, open, close, rpm, timing))
+}
+
+/// Bisection steps of [`latest_clear_evc`]: 2^-32 of a cycle's half.
+const EVC_LIMIT_BISECTIONS: usize = 32;
+
+/// The latest EVC at which an exhaust event opened at `open` still clears the piston at `rpm`:
+/// between the requested `close`, which the base timing's check passed, and half a cycle
+/// later, where the valve is open across the whole TDC window. Later is only ever closer (the
+/// valve stays open further into the piston's approach), so a bisection finds it.
+fn latest_clear_evc(
+    cfg: &EngineConfig,
+    open: f64,
+    close: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+) -> f64 {
+    let clear = |c: f64| !check_event(cfg, open, c, rpm, timing.transition_s).interferes;
+    let (mut lo, mut hi) = (close, close + 0.5 * CYCLE_DEG);
+    if clear(hi) {
+        return hi;
+    }
+    for _ in 0..EVC_LIMIT_BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        if clear(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
 /// The placement by `rule` of an infeasible event of `needed` crank degrees requested as
 /// `open..close` (cylinder degrees).
 #[allow(clippy::too_many_arguments)]
@@ -201,6 +258,7 @@ fn rule_placement(
     needed: f64,
     rpm: f64,
     timing: &ValveTiming,
+    evc_limit: Option<f64>,
 ) -> (f64, f64) {
     match (rule, kind) {
         (Degrade::Centred, _) => {
@@ -208,7 +266,7 @@ fn rule_placement(
             (mid - 0.5 * needed, mid + 0.5 * needed)
         }
         (Degrade::HoldBdcEdge, kind) => {
-            bdc_edge_placement(cfg, kind, open, close, needed, rpm, timing)
+            bdc_edge_placement(cfg, kind, open, close, needed, rpm, timing, evc_limit)
         }
         (_, ValveKind::Intake) => (open, open + needed),
         (_, ValveKind::Exhaust) => (close - needed, close),
@@ -231,7 +289,9 @@ fn rule_placement(
 ///   With no such EVO before BDC the event is [`Placement::BeyondCatch`].
 ///
 /// Without `refine` the scan's first long-enough placement is returned as it is (longer than
-/// needed by up to a scan step's opening): enough to tell whether there is one.
+/// needed by up to a scan step's opening): enough to tell whether there is one. `evc_limit` is
+/// [`latest_clear_evc`] of the request where the rule is `hold_bdc_edge` (it depends on the
+/// speed, not on the load).
 #[allow(clippy::too_many_arguments)]
 fn exhaust_placement(
     cfg: &EngineConfig,
@@ -243,6 +303,7 @@ fn exhaust_placement(
     timing: &ValveTiming,
     dwell_s: f64,
     refine: bool,
+    evc_limit: Option<f64>,
 ) -> Placed {
     let gas = |evo: f64| Blowdown::at_evo(cfg, load, evo).force_at_evo_n();
     let needed = |f: f64| s_to_deg(timing.min_event_s(ValveKind::Exhaust, dwell_s, f), rpm);
@@ -287,6 +348,7 @@ fn exhaust_placement(
                 needed(f),
                 rpm,
                 timing,
+                evc_limit,
             );
             (gas(o) <= f).then_some((o, c))
         };
@@ -342,9 +404,12 @@ fn limited_load(
 ) -> f64 {
     let rule = cfg.strategy.infeasible.rule(ValveKind::Exhaust);
     let (evo, evc) = (cfg.timing.evo_deg, cfg.timing.evc_deg);
+    let evc_limit = exhaust_evc_limit(cfg, rule, evo, evc, rpm, timing);
     let placeable = |load: f64| {
-        exhaust_placement(cfg, rule, evo, evc, load, rpm, timing, dwell_s, false).0
-            != Placement::BeyondCatch
+        exhaust_placement(
+            cfg, rule, evo, evc, load, rpm, timing, dwell_s, false, evc_limit,
+        )
+        .0 != Placement::BeyondCatch
     };
     if placeable(asked) || !placeable(0.0) {
         return asked;
@@ -919,9 +984,14 @@ impl Scheduler {
                 let key = (r.kind, r.open.to_bits(), r.close.to_bits(), load.to_bits());
                 let (placement, min_s, blowdown_n) =
                     memo.placement((rpm_bits, key), || match r.kind {
-                        ValveKind::Exhaust => exhaust_placement(
-                            cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
-                        ),
+                        ValveKind::Exhaust => {
+                            let limit =
+                                exhaust_evc_limit(cfg, rule, r.open, r.close, op.rpm, &timing);
+                            exhaust_placement(
+                                cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
+                                limit,
+                            )
+                        }
                         ValveKind::Intake => {
                             let min_s = timing.min_event_s(r.kind, dwell_s, 0.0);
                             let placement = if requested_s >= min_s {
@@ -936,6 +1006,7 @@ impl Scheduler {
                                     s_to_deg(min_s, op.rpm),
                                     op.rpm,
                                     &timing,
+                                    None,
                                 );
                                 Placement::Degraded(o, c)
                             };
