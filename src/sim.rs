@@ -683,8 +683,18 @@ fn print_table(out: &mut impl Write, report: &SimReport) -> std::io::Result<()> 
             "engine",
             t,
             &format!(
-                "  ({} of {} transitions landed, {} degraded, {} skipped, {} at a limited load, {} clearance flags)",
-                t.landed, t.transitions, t.degraded, t.skipped, t.load_limited, t.clearance_flags
+                "  ({} of {} transitions landed, {} degraded, {} skipped, {} at a limited load{}, {} clearance flags)",
+                t.landed,
+                t.transitions,
+                t.degraded,
+                t.skipped,
+                t.load_limited,
+                // How far the scheduler took the load down, where it did.
+                match (t.load_limited, report.lowest_cylinder_load) {
+                    (1.., Some(load)) => format!(" (cylinder load down to {load:.3})"),
+                    _ => String::new(),
+                },
+                t.clearance_flags
             )
         )
     )

@@ -496,3 +496,21 @@ fn a_params_actuator_is_told_the_scheduler_plans_with_the_nominal_timing() {
     assert!(timed.status.success(), "{}", stderr(&timed));
     assert!(timed.stderr.is_empty(), "{}", stderr(&timed));
 }
+
+/// Where the scheduler limits the load, the engine line says how far.
+#[test]
+fn the_engine_line_says_how_far_the_load_was_limited() {
+    let o = camless(&["sim", "--rpm", "4000", "--load", "1", "--cycles", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.contains("16 at a limited load (cylinder load down to 0.84"),
+        "{out}"
+    );
+    let o = camless(&["sim", "--rpm", "1500", "--load", "1", "--cycles", "1"]);
+    let out = stdout(&o);
+    assert!(
+        out.contains("0 at a limited load, 0 clearance flags") && !out.contains("down to"),
+        "{out}"
+    );
+}
