@@ -20,12 +20,7 @@ fn main() -> Result<(), ScheduleError> {
     let min_ex_s = timing.min_event_s(ValveKind::Exhaust, dwell_s, full_load_n);
     // The placement geometry of the rules, with the 5.5 ms exhaust opening of before and no
     // blowdown ceiling (with the defaults nothing can be placed at 6000 rpm).
-    let geometry = ValveTiming {
-        exhaust_opening_s: 5.5e-3,
-        exhaust_opening_s_per_n: 0.0,
-        max_blowdown_n: 20e3,
-        ..timing
-    };
+    let geometry = timing.with_fixed_exhaust_opening(5.5e-3);
     let order: Vec<String> = cfg.firing_order.iter().map(u32::to_string).collect();
     println!(
         "{}: {} cylinders, firing order {}, {} valves",
@@ -315,4 +310,19 @@ fn print_plan(plan: &CyclePlan) {
         plan.commands.len(),
         plan.diagnostics.len()
     );
+    // The first diagnostic of each kind of finding, as `Display` prints them.
+    let mut seen: Vec<String> = Vec::new();
+    for d in &plan.diagnostics {
+        let kind = match d {
+            camless_engine::Diagnostic::Infeasible { valve, .. } => {
+                format!("infeasible {:?}", valve.kind)
+            }
+            camless_engine::Diagnostic::LoadLimited { .. } => "load limited".to_string(),
+            camless_engine::Diagnostic::Clearance { .. } => "clearance".to_string(),
+        };
+        if !seen.contains(&kind) {
+            println!("  {d}");
+            seen.push(kind);
+        }
+    }
 }

@@ -19,7 +19,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::schedule::ValveTiming;
+use crate::schedule::{ValveTiming, TIMING_FIELDS};
 
 /// `deploy/config/i4.toml`, the default engine, embedded at build time.
 pub const DEFAULT_I4_TOML: &str = include_str!("../../../deploy/config/i4.toml");
@@ -70,6 +70,20 @@ pub struct ValveTimingConfig {
     pub exhaust_opening_us_per_n: f64,
     /// The largest blowdown at EVO the exhaust valves land against [N].
     pub max_blowdown_n: f64,
+}
+
+impl ValveTimingConfig {
+    /// The values as written, in the order of the scheduler's timing fields (`TIMING_FIELDS`,
+    /// which holds their ranges).
+    fn values(&self) -> [f64; 5] {
+        [
+            self.transition_ms,
+            self.exhaust_opening_ms,
+            self.exhaust_opening_us_per_n,
+            self.max_blowdown_n,
+            self.release_delay_ms,
+        ]
+    }
 }
 
 impl From<ValveTimingConfig> for ValveTiming {
@@ -420,41 +434,16 @@ impl EngineConfig {
         let Some(c) = self.valve_timing else {
             return Ok(());
         };
-        check(
-            "valve_timing.transition_ms",
-            c.transition_ms,
-            0.5,
-            20.0,
-            "ms",
-        )?;
-        check(
-            "valve_timing.release_delay_ms",
-            c.release_delay_ms,
-            0.0,
-            5.0,
-            "ms",
-        )?;
-        check(
-            "valve_timing.exhaust_opening_ms",
-            c.exhaust_opening_ms,
-            0.5,
-            20.0,
-            "ms",
-        )?;
-        check(
-            "valve_timing.exhaust_opening_us_per_n",
-            c.exhaust_opening_us_per_n,
-            0.0,
-            100.0,
-            "us/N",
-        )?;
-        check(
-            "valve_timing.max_blowdown_n",
-            c.max_blowdown_n,
-            0.0,
-            20_000.0,
-            "N",
-        )
+        for (f, value) in TIMING_FIELDS.iter().zip(c.values()) {
+            check(
+                &format!("valve_timing.{}", f.file_name),
+                value,
+                f.lo,
+                f.hi,
+                f.file_unit,
+            )?;
+        }
+        Ok(())
     }
 
     fn validate_layout(&self) -> Result<(), ConfigError> {

@@ -13,6 +13,7 @@
 //! the seat lie outside the event, so the bound is conservative by those two fractions of a
 //! millisecond.)
 
+use std::cell::OnceCell;
 use std::fmt;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
@@ -58,45 +59,111 @@ impl Default for ValveTiming {
     }
 }
 
+/// The highest blowdown ceiling a valve timing may have [N]: in effect none.
+const MAX_BLOWDOWN_LIMIT_N: f64 = 20e3;
+
+/// A [`ValveTiming`] field's names and range: `name` in seconds and newtons, `file_name` in an
+/// engine file's `[valve_timing]` table, whose `file_unit` is `per_si` times the SI unit, and
+/// the range `lo..=hi` in the file's unit. One table for both checks.
+pub(crate) struct TimingField {
+    pub name: &'static str,
+    pub si_unit: &'static str,
+    pub file_name: &'static str,
+    pub file_unit: &'static str,
+    pub per_si: f64,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// The fields of a valve timing in the order they are checked: transitions and exhaust
+/// openings in 0.5..=20 ms, the opening's growth in 0..=100 us/N, the blowdown ceiling in
+/// 0..=20000 N, the release delay in 0..=5 ms.
+pub(crate) const TIMING_FIELDS: [TimingField; 5] = [
+    TimingField {
+        name: "transition_s",
+        si_unit: "s",
+        file_name: "transition_ms",
+        file_unit: "ms",
+        per_si: 1e3,
+        lo: 0.5,
+        hi: 20.0,
+    },
+    TimingField {
+        name: "exhaust_opening_s",
+        si_unit: "s",
+        file_name: "exhaust_opening_ms",
+        file_unit: "ms",
+        per_si: 1e3,
+        lo: 0.5,
+        hi: 20.0,
+    },
+    TimingField {
+        name: "exhaust_opening_s_per_n",
+        si_unit: "s/N",
+        file_name: "exhaust_opening_us_per_n",
+        file_unit: "us/N",
+        per_si: 1e6,
+        lo: 0.0,
+        hi: 100.0,
+    },
+    TimingField {
+        name: "max_blowdown_n",
+        si_unit: "N",
+        file_name: "max_blowdown_n",
+        file_unit: "N",
+        per_si: 1.0,
+        lo: 0.0,
+        hi: MAX_BLOWDOWN_LIMIT_N,
+    },
+    TimingField {
+        name: "release_delay_s",
+        si_unit: "s",
+        file_name: "release_delay_ms",
+        file_unit: "ms",
+        per_si: 1e3,
+        lo: 0.0,
+        hi: 5.0,
+    },
+];
+
 impl ValveTiming {
-    /// Transitions and exhaust openings in 0.5..=20 ms, release delay in 0..=5 ms, the
-    /// opening's growth in 0..=100 us/N, the blowdown ceiling in 0..=20000 N.
-    pub fn validate(&self) -> Result<(), ScheduleError> {
-        check(
-            "valve_timing.transition_s",
+    /// This timing with an exhaust opening of `exhaust_opening_s` whatever the blowdown and no
+    /// blowdown ceiling: the rule the scheduler had before the opening grew with the gas (a
+    /// fixed 5.5 ms), with which the degradation rules' placement geometry is compared
+    /// (docs/engine.md, "Degradation rule").
+    pub fn with_fixed_exhaust_opening(self, exhaust_opening_s: f64) -> Self {
+        Self {
+            exhaust_opening_s,
+            exhaust_opening_s_per_n: 0.0,
+            max_blowdown_n: MAX_BLOWDOWN_LIMIT_N,
+            ..self
+        }
+    }
+
+    /// The values in the order of [`TIMING_FIELDS`].
+    pub(crate) fn values(&self) -> [f64; 5] {
+        [
             self.transition_s,
-            0.5e-3,
-            20e-3,
-            "in 0.0005..=0.02 s",
-        )?;
-        check(
-            "valve_timing.exhaust_opening_s",
             self.exhaust_opening_s,
-            0.5e-3,
-            20e-3,
-            "in 0.0005..=0.02 s",
-        )?;
-        check(
-            "valve_timing.exhaust_opening_s_per_n",
             self.exhaust_opening_s_per_n,
-            0.0,
-            100e-6,
-            "in 0..=0.0001 s/N",
-        )?;
-        check(
-            "valve_timing.max_blowdown_n",
             self.max_blowdown_n,
-            0.0,
-            20e3,
-            "in 0..=20000 N",
-        )?;
-        check(
-            "valve_timing.release_delay_s",
             self.release_delay_s,
-            0.0,
-            5e-3,
-            "in 0..=0.005 s",
-        )
+        ]
+    }
+
+    /// Every field within its range of [`TIMING_FIELDS`].
+    pub fn validate(&self) -> Result<(), ScheduleError> {
+        for (f, value) in TIMING_FIELDS.iter().zip(self.values()) {
+            let (lo, hi) = (f.lo / f.per_si, f.hi / f.per_si);
+            check(
+                &format!("valve_timing.{}", f.name),
+                value,
+                lo,
+                hi,
+                &format!("in {lo}..={hi} {}", f.si_unit),
+            )?;
+        }
+        Ok(())
     }
 
     /// The opening of a `kind` valve against `blowdown_n` newtons at EVO (ignored for an
@@ -147,6 +214,28 @@ const BLOWDOWN_BISECTIONS: usize = 16;
 /// Bisection steps for the EVO at which the blowdown has fallen to the ceiling.
 const GAS_LIMIT_BISECTIONS: usize = 40;
 
+/// `steps` halvings of `lo..hi` towards the boundary where `above` turns true (false on the
+/// `lo` side, true on the `hi` side): the final `(lo, hi)`. The scheduler's searches (the
+/// least shift that clears the piston, the latest EVC that does, the EVO where the blowdown
+/// has fallen to the ceiling, the least blowdown an exhaust event is long enough for, the
+/// highest load that can be placed) are all this.
+fn bisect(
+    mut lo: f64,
+    mut hi: f64,
+    steps: usize,
+    mut above: impl FnMut(f64) -> bool,
+) -> (f64, f64) {
+    for _ in 0..steps {
+        let mid = 0.5 * (lo + hi);
+        if above(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    (lo, hi)
+}
+
 /// Bisection steps of [`bdc_edge_placement`]: the shift is found to 2^-24 of its range.
 const BDC_EDGE_BISECTIONS: usize = 24;
 
@@ -192,28 +281,7 @@ fn bdc_edge_placement(
     if clear(0.0) {
         return place(0.0);
     }
-    let (mut lo, mut hi) = (0.0, extension);
-    for _ in 0..BDC_EDGE_BISECTIONS {
-        let mid = 0.5 * (lo + hi);
-        if clear(mid) {
-            hi = mid;
-        } else {
-            lo = mid;
-        }
-    }
-    place(hi)
-}
-
-/// [`latest_clear_evc`] where `rule` places by it (`hold_bdc_edge`).
-fn exhaust_evc_limit(
-    cfg: &EngineConfig,
-    rule: Degrade,
-    open: f64,
-    close: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-) -> Option<f64> {
-    (rule == Degrade::HoldBdcEdge).then(|| latest_clear_evc(cfg, open, close, rpm, timing))
+    place(bisect(0.0, extension, BDC_EDGE_BISECTIONS, clear).1)
 }
 
 /// Bisection steps of [`latest_clear_evc`]: 2^-32 of a cycle's half.
@@ -231,19 +299,11 @@ fn latest_clear_evc(
     timing: &ValveTiming,
 ) -> f64 {
     let clear = |c: f64| !check_event(cfg, open, c, rpm, timing.transition_s).interferes;
-    let (mut lo, mut hi) = (close, close + 0.5 * CYCLE_DEG);
-    if clear(hi) {
-        return hi;
+    let latest = close + 0.5 * CYCLE_DEG;
+    if clear(latest) {
+        return latest;
     }
-    for _ in 0..EVC_LIMIT_BISECTIONS {
-        let mid = 0.5 * (lo + hi);
-        if clear(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
+    bisect(close, latest, EVC_LIMIT_BISECTIONS, |c| !clear(c)).0
 }
 
 /// The placement by `rule` of an infeasible event of `needed` crank degrees requested as
@@ -289,9 +349,10 @@ fn rule_placement(
 ///   With no such EVO before BDC the event is [`Placement::BeyondCatch`].
 ///
 /// Without `refine` the scan's first long-enough placement is returned as it is (longer than
-/// needed by up to a scan step's opening): enough to tell whether there is one. `evc_limit` is
-/// [`latest_clear_evc`] of the request where the rule is `hold_bdc_edge` (it depends on the
-/// speed, not on the load).
+/// needed by up to a scan step's opening): enough to tell whether there is one. `evc_limit`
+/// holds [`latest_clear_evc`] of this request at this speed (where the rule is
+/// `hold_bdc_edge`, the only one that places by it), made the first time a placement
+/// needs it (it does not depend on the load, so the searches of one plan share it).
 #[allow(clippy::too_many_arguments)]
 fn exhaust_placement(
     cfg: &EngineConfig,
@@ -303,7 +364,7 @@ fn exhaust_placement(
     timing: &ValveTiming,
     dwell_s: f64,
     refine: bool,
-    evc_limit: Option<f64>,
+    evc_limit: &OnceCell<Option<f64>>,
 ) -> Placed {
     let gas = |evo: f64| Blowdown::at_evo(cfg, load, evo).force_at_evo_n();
     let needed = |f: f64| s_to_deg(timing.min_event_s(ValveKind::Exhaust, dwell_s, f), rpm);
@@ -316,16 +377,7 @@ fn exhaust_placement(
         if gas(bdc) > ceiling {
             Placement::BeyondCatch
         } else {
-            let (mut lo, mut hi) = (open, bdc);
-            for _ in 0..GAS_LIMIT_BISECTIONS {
-                let mid = 0.5 * (lo + hi);
-                if gas(mid) > ceiling {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            let evo = hi;
+            let evo = bisect(open, bdc, GAS_LIMIT_BISECTIONS, |e| gas(e) <= ceiling).1;
             let evc = close.max(evo + needed(gas(evo)));
             if evc > close && check_event(cfg, evo, evc, rpm, timing.transition_s).interferes {
                 Placement::BeyondCatch
@@ -338,6 +390,9 @@ fn exhaust_placement(
     } else {
         // The rule's placement for the length `f` newtons ask, if its EVO meets no more than
         // `f`: the event is then long enough for its own blowdown.
+        let evc_limit = *evc_limit.get_or_init(|| {
+            (rule == Degrade::HoldBdcEdge).then(|| latest_clear_evc(cfg, open, close, rpm, timing))
+        });
         let long_enough = |f: f64| {
             let (o, c) = rule_placement(
                 cfg,
@@ -370,18 +425,15 @@ fn exhaust_placement(
         }
         match found {
             None => Placement::BeyondCatch,
-            Some((mut hi, mut placed)) => {
-                let mut lo = below;
-                for _ in 0..if refine { BLOWDOWN_BISECTIONS } else { 0 } {
-                    let mid = 0.5 * (lo + hi);
-                    match long_enough(mid) {
-                        Some(p) => {
-                            hi = mid;
-                            placed = p;
-                        }
-                        None => lo = mid,
+            Some((least, mut placed)) => {
+                let steps = if refine { BLOWDOWN_BISECTIONS } else { 0 };
+                bisect(below, least, steps, |f| match long_enough(f) {
+                    Some(p) => {
+                        placed = p;
+                        true
                     }
-                }
+                    None => false,
+                });
                 Placement::Degraded(placed.0, placed.1)
             }
         }
@@ -389,22 +441,55 @@ fn exhaust_placement(
     (placement, min_s, requested_n)
 }
 
+/// The intake event requested as `open..close` (cylinder degrees): as requested when it is as
+/// long as two transitions, the release delay and the dwell at `rpm`, else placed by `rule`.
+fn intake_placement(
+    cfg: &EngineConfig,
+    rule: Degrade,
+    open: f64,
+    close: f64,
+    rpm: f64,
+    timing: &ValveTiming,
+    dwell_s: f64,
+) -> Placed {
+    let min_s = timing.min_event_s(ValveKind::Intake, dwell_s, 0.0);
+    let placement = if deg_to_s(close - open, rpm) >= min_s {
+        Placement::AsRequested
+    } else {
+        let needed = s_to_deg(min_s, rpm);
+        let (o, c) = rule_placement(
+            cfg,
+            rule,
+            ValveKind::Intake,
+            open,
+            close,
+            needed,
+            rpm,
+            timing,
+            None,
+        );
+        Placement::Degraded(o, c)
+    };
+    (placement, min_s, 0.0)
+}
+
 /// Bisection steps of [`limited_load`]: the load is found to 2^-10.
 const LOAD_LIMIT_BISECTIONS: usize = 10;
 
 /// The highest cylinder load, no more than `asked`, at which the exhaust event can be placed
 /// within the blowdown the valves land against at `rpm` (bisection: less load, less gas, a
-/// shorter event): `asked` itself where it can, or where not even load 0 can.
+/// shorter event): `asked` itself where it can, or where not even load 0 can. `evc_limit` as
+/// in [`exhaust_placement`].
 fn limited_load(
     cfg: &EngineConfig,
     asked: f64,
     rpm: f64,
     timing: &ValveTiming,
     dwell_s: f64,
+    evc_limit: &OnceCell<Option<f64>>,
 ) -> f64 {
     let rule = cfg.strategy.infeasible.rule(ValveKind::Exhaust);
     let (evo, evc) = (cfg.timing.evo_deg, cfg.timing.evc_deg);
-    let evc_limit = exhaust_evc_limit(cfg, rule, evo, evc, rpm, timing);
     let placeable = |load: f64| {
         exhaust_placement(
             cfg, rule, evo, evc, load, rpm, timing, dwell_s, false, evc_limit,
@@ -414,16 +499,7 @@ fn limited_load(
     if placeable(asked) || !placeable(0.0) {
         return asked;
     }
-    let (mut lo, mut hi) = (0.0, asked);
-    for _ in 0..LOAD_LIMIT_BISECTIONS {
-        let mid = 0.5 * (lo + hi);
-        if placeable(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
+    bisect(0.0, asked, LOAD_LIMIT_BISECTIONS, |load| !placeable(load)).0
 }
 
 /// Speed above which an event of `duration_deg` crank degrees is shorter than `min_event_s` [rpm].
@@ -930,11 +1006,12 @@ impl Scheduler {
         let ids = cfg.valve_ids();
 
         let mut skipped = vec![false; n];
-        // The placements of this plan (the hold_bdc_edge rule bisects on the clearance check,
-        // an exhaust placement iterates on the blowdown): the same for every cylinder with the
-        // same request and load.
+        // The placements and load limits made before, at this speed (an exhaust placement
+        // searches the blowdown and the clearance: hundreds of checks), and the latest clear
+        // EVC at this speed, made once in this plan if a placement needs it.
         let mut memo = self.memo();
         let rpm_bits = op.rpm.to_bits();
+        let evc_limit = OnceCell::new();
         let mut commands = Vec::with_capacity(ids.len());
         let mut diagnostics = Vec::new();
         for c in 0..n {
@@ -947,7 +1024,7 @@ impl Scheduler {
             let asked = cylinder_load[c];
             let load = match cfg.strategy.beyond_catch {
                 BeyondCatchRule::LimitLoad => memo.limit((rpm_bits, asked.to_bits()), || {
-                    limited_load(cfg, asked, op.rpm, &timing, dwell_s)
+                    limited_load(cfg, asked, op.rpm, &timing, dwell_s, &evc_limit)
                 }),
                 BeyondCatchRule::Skip => asked,
             };
@@ -984,33 +1061,12 @@ impl Scheduler {
                 let key = (r.kind, r.open.to_bits(), r.close.to_bits(), load.to_bits());
                 let (placement, min_s, blowdown_n) =
                     memo.placement((rpm_bits, key), || match r.kind {
-                        ValveKind::Exhaust => {
-                            let limit =
-                                exhaust_evc_limit(cfg, rule, r.open, r.close, op.rpm, &timing);
-                            exhaust_placement(
-                                cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
-                                limit,
-                            )
-                        }
+                        ValveKind::Exhaust => exhaust_placement(
+                            cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
+                            &evc_limit,
+                        ),
                         ValveKind::Intake => {
-                            let min_s = timing.min_event_s(r.kind, dwell_s, 0.0);
-                            let placement = if requested_s >= min_s {
-                                Placement::AsRequested
-                            } else {
-                                let (o, c) = rule_placement(
-                                    cfg,
-                                    rule,
-                                    r.kind,
-                                    r.open,
-                                    r.close,
-                                    s_to_deg(min_s, op.rpm),
-                                    op.rpm,
-                                    &timing,
-                                    None,
-                                );
-                                Placement::Degraded(o, c)
-                            };
-                            (placement, min_s, 0.0)
+                            intake_placement(cfg, rule, r.open, r.close, op.rpm, &timing, dwell_s)
                         }
                     });
                 let (open, close, action) = match placement {

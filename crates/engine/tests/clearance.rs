@@ -137,12 +137,7 @@ fn the_scheduler_reports_a_bad_base_timing() {
 fn default_scheduling_of_every_shipped_engine_never_flags_or_skips() {
     // The placement rules' geometry, with a 5.5 ms exhaust opening whatever the blowdown and
     // no blowdown ceiling: every infeasible event is degraded, none meets the piston.
-    let geometry = ValveTiming {
-        exhaust_opening_s: 5.5e-3,
-        exhaust_opening_s_per_n: 0.0,
-        max_blowdown_n: 20e3,
-        ..ValveTiming::default()
-    };
+    let geometry = ValveTiming::default().with_fixed_exhaust_opening(5.5e-3);
     for file in ["i4.toml", "i6.toml", "v8.toml"] {
         let c = deploy(file);
         let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);

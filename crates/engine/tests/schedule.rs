@@ -15,12 +15,7 @@ fn scheduler(config: EngineConfig) -> Scheduler {
 /// The timing of the placement geometry's tests: a 5.5 ms exhaust opening whatever the
 /// blowdown, and no blowdown ceiling, so that every infeasible event is degraded by its rule.
 fn fixed_opening() -> ValveTiming {
-    ValveTiming {
-        exhaust_opening_s: 5.5e-3,
-        exhaust_opening_s_per_n: 0.0,
-        max_blowdown_n: 20e3,
-        ..ValveTiming::default()
-    }
+    ValveTiming::default().with_fixed_exhaust_opening(5.5e-3)
 }
 
 fn fixed_scheduler(config: EngineConfig) -> Scheduler {
@@ -499,6 +494,14 @@ fn plans_are_deterministic() {
     assert_eq!(a, b);
 }
 
+/// The plan's exhaust commands.
+fn exhaust_commands(plan: &camless_engine::CyclePlan) -> Vec<&ValveCommand> {
+    plan.commands
+        .iter()
+        .filter(|x| x.valve.kind == ValveKind::Exhaust)
+        .collect()
+}
+
 /// Every flown exhaust event is long enough for the blowdown at its own EVO, which is within
 /// the ceiling.
 fn assert_exhaust_long_enough_for_its_own_blowdown(
@@ -507,11 +510,7 @@ fn assert_exhaust_long_enough_for_its_own_blowdown(
 ) {
     let timing = ValveTiming::default();
     let dwell_s = c.strategy.min_dwell_ms * 1e-3;
-    for cmd in plan
-        .commands
-        .iter()
-        .filter(|x| x.valve.kind == ValveKind::Exhaust)
-    {
+    for cmd in exhaust_commands(plan) {
         let gas = cmd.gas.unwrap().force_at_evo_n();
         assert!(
             gas <= timing.max_blowdown_n + 1e-9,
@@ -634,11 +633,7 @@ fn at_3500_rpm_and_full_load_the_slower_exhaust_opening_is_degraded_and_long_eno
     let c = EngineConfig::default();
     let plan = scheduler(c.clone()).plan(0, at(3500.0, 1.0)).unwrap();
     assert!(plan.cylinder_load.iter().all(|&l| l == 1.0));
-    let exhaust: Vec<_> = plan
-        .commands
-        .iter()
-        .filter(|x| x.valve.kind == ValveKind::Exhaust)
-        .collect();
+    let exhaust = exhaust_commands(&plan);
     assert_eq!(exhaust.len(), 8);
     for cmd in &exhaust {
         assert_eq!(cmd.action, EventAction::Degraded);
@@ -665,11 +660,7 @@ fn a_requested_evo_beyond_the_ceiling_opens_later_where_the_expanding_gas_allows
     .unwrap();
     let c = EngineConfig::from_toml_str(&text).unwrap();
     let plan = scheduler(c.clone()).plan(0, at(1500.0, 1.0)).unwrap();
-    let exhaust: Vec<_> = plan
-        .commands
-        .iter()
-        .filter(|x| x.valve.kind == ValveKind::Exhaust)
-        .collect();
+    let exhaust = exhaust_commands(&plan);
     assert_eq!(exhaust.len(), 16);
     for cmd in &exhaust {
         let evo = cmd.open_deg - cmd.tdc_deg;

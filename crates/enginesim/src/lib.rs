@@ -509,10 +509,11 @@ pub fn simulate_speed(
     let gas_at_open: Vec<f64> = (0..n)
         .map(|k| event_worlds[k].first().map_or(0.0, |&(_, f)| f))
         .collect();
+    // A valve with no event flies no design (its plain world plans for no gas).
     let gas_planned: Vec<bool> = (0..n)
         .map(|k| {
-            let mut used = event_worlds[k].iter().map(|&(w, _)| w);
-            used.all(|w| designs[w].1) && designs[start_world[k]].1
+            let used = &event_worlds[k];
+            !used.is_empty() && used.iter().all(|&(w, _)| designs[w].1)
         })
         .collect();
     let opening_precharge_ms: Vec<f64> = (0..n)
@@ -520,7 +521,7 @@ pub fn simulate_speed(
             event_worlds[k]
                 .iter()
                 .map(|&(w, _)| precharge_ms(w))
-                .fold(precharge_ms(start_world[k]), f64::max)
+                .fold(0.0, f64::max)
         })
         .collect();
 
