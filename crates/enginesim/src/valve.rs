@@ -165,7 +165,7 @@ pub const ENGINE_CLOSING_PLAN_MIN_CONTACT_MPS: f64 = 0.15;
 /// An engine valve's capture speed without gas [m/s]: a stall inside 1 mm of the seat is
 /// caught at 0.1 m/s instead of the bench's 0.2, which pulled soft landings in hard; openings
 /// against the blowdown keep 0.2 (`LqSettings::gas_capture_velocity_mps`: at 0.1 the
-/// full-load exhaust openings fail, 53 of 1200 transitions in 60 cycles of seed 1).
+/// full-load exhaust openings fail, 53 of 1920 transitions in 60 cycles of seed 1).
 pub const ENGINE_CAPTURE_VELOCITY_MPS: f64 = 0.1;
 
 /// An engine valve's flux-floor gap without gas [m]: the floor holds the magnet above the
