@@ -5,7 +5,8 @@ use anyhow::Context;
 use camless_physics::Seat;
 use camless_plot::{palette, Panel, Rgb, Series, TimeTraces, XyFigure};
 use camless_testbench::{
-    Direction, RunResult, Scenario, StateEstimate, TraceSample, TransitionOutcome, TransitionTrace,
+    CycleFigures, Direction, RunResult, Scenario, StateEstimate, TraceSample, TransitionOutcome,
+    TransitionTrace,
 };
 use std::path::Path;
 
@@ -399,4 +400,50 @@ pub fn learning_cycles(cycles: &[CycleJson], title: &str) -> TimeTraces {
             vel,
             palette(1),
         ))
+}
+
+/// The learning curve over many plants: contact velocity (mean, p99, max) and transition time
+/// (mean, p99) per cycle, and the failed runs of each cycle.
+pub fn learning_curve(curve: &[CycleFigures], title: &str) -> TimeTraces {
+    let of = |f: fn(&CycleFigures) -> Option<f64>| -> Vec<(f64, f64)> {
+        curve
+            .iter()
+            .filter_map(|c| Some((f64::from(c.cycle), f(c)?)))
+            .collect()
+    };
+    let runs = curve.first().map_or(0, |c| c.summary.runs);
+    let last = curve.last().map_or(1.0, |c| f64::from(c.cycle));
+    let failed = of(|c| Some(c.summary.failures as f64));
+    TimeTraces::new(title)
+        .x_label("cycle")
+        .x_range(0.5, last + 0.5)
+        .panel(
+            Panel::new("contact velocity [m/s]")
+                .series(
+                    Series::line("mean", of(|c| c.summary.contact_velocity_mps.mean))
+                        .colour(palette(0)),
+                )
+                .series(
+                    Series::dashed("p99", of(|c| c.summary.contact_velocity_mps.p99))
+                        .colour(palette(0)),
+                )
+                .series(
+                    Series::markers("max", of(|c| c.summary.contact_velocity_mps.max)).colour(GREY),
+                ),
+        )
+        .panel(
+            Panel::new("transition [ms]")
+                .series(
+                    Series::line("mean", of(|c| c.summary.transition_ms.mean)).colour(palette(2)),
+                )
+                .series(
+                    Series::dashed("p99", of(|c| c.summary.transition_ms.p99)).colour(palette(2)),
+                ),
+        )
+        .panel(
+            Panel::new(format!("failed runs [of {runs}]"))
+                .series(Series::line("", failed.clone()).colour(palette(1)))
+                .series(Series::markers("no catch, bounce or late", failed).colour(palette(1)))
+                .y_range(-0.1, runs as f64 + 0.1),
+        )
 }

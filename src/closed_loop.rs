@@ -8,9 +8,10 @@ use crate::valve::{check_plot_path, print_json, print_rows};
 use crate::{bench_figures, usage};
 use anyhow::Context;
 use camless_testbench::{
-    grid, run_grid, run_many, run_traced, warmup_cycles, ControllerChoice, Direction,
-    FailureCounts, GridOutcome, LearnedTable, OpenLoopCatch, RunOptions, RunResult, Scenario, Stat,
-    Summary, Testbench, TransitionOutcome, TransitionTrace,
+    grid, learning_curve, learning_cycle, run_grid, run_many, run_traced, warmup_cycles,
+    ControllerChoice, CycleFigures, Direction, FailureCounts, GridOutcome, LearnedTable,
+    OpenLoopCatch, RunOptions, RunResult, Scenario, Stat, Summary, Testbench, TransitionOutcome,
+    TransitionTrace,
 };
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -211,6 +212,11 @@ pub struct LearnArgs {
     /// Learning cycles (each: the measured transition, then the one back), 1..=1000.
     #[arg(long, default_value_t = 10, value_name = "K")]
     cycles: u32,
+    /// Plants that learn, each from scratch (runs 0..N, drawn as `valve transition` draws
+    /// them). 1: run 0's cycles one by one (Fig. 16); more: each cycle's figures over the runs
+    /// (mean, p99, max, failures), the learning curve.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    runs: u64,
     #[command(flatten)]
     world: WorldArgs,
     /// Print the cycles as one JSON object instead of a table.
@@ -713,10 +719,22 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
     if !(1..=1000).contains(&args.cycles) {
         usage!("--cycles must be in 1..=1000, got {}", args.cycles);
     }
+    if !(1..=MAX_RUNS).contains(&args.runs) {
+        usage!("--runs must be in 1..={MAX_RUNS}, got {}", args.runs);
+    }
+    if args.runs > 1 && args.learned.is_some() {
+        usage!(
+            "--learned is one valve's table: it goes with --runs 1, got --runs {}",
+            args.runs
+        );
+    }
     let (scenario, describe) = load_scenario(source, &args.world)?;
     let controller = ControllerChoice::LqLearn;
     let direction: Direction = args.world.direction.into();
     let bench = Testbench::new(&scenario, controller)?;
+    if args.runs > 1 {
+        return learn_over_runs(&bench, args, direction, &describe);
+    }
     let mut session = bench.session(0, RunOptions::default().method, direction.from_seat())?;
     let mut loaded_from = None;
     if let Some(path) = args.learned.as_deref().filter(|p| p.exists()) {
@@ -731,12 +749,9 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
     let mut cycles = Vec::with_capacity(args.cycles as usize);
     let mut traces: Vec<(u32, TransitionTrace, TransitionOutcome)> = Vec::new();
     for c in 1..=args.cycles {
-        if session.seat() != direction.from_seat() {
-            session.transition(None);
-        }
         let mut trace = TransitionTrace::default();
         let traced = drawn.contains(&c);
-        let o = session.transition(traced.then_some(&mut trace));
+        let o = learning_cycle(&mut session, direction, traced.then_some(&mut trace));
         if traced {
             traces.push((c, trace, o));
         }
@@ -748,8 +763,6 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
             energy_j: o.energy_j,
             failure: o.failures.describe(),
         });
-        // The way back (learned from too).
-        session.transition(None);
     }
     if let Some(path) = &args.learned {
         let table = session.controller().learned_table();
@@ -821,6 +834,81 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
             path.display(),
             sibling(path, "cycles").display()
         )?;
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct LearnCurveJson<'a> {
+    controller: &'a str,
+    direction: Direction,
+    scenario: &'a str,
+    seed: u64,
+    runs: u64,
+    cycles: &'a [CycleFigures],
+}
+
+/// `valve learn --runs N` for N > 1: every run learns from scratch; each cycle's figures over
+/// the runs.
+fn learn_over_runs(
+    bench: &Testbench<'_>,
+    args: &LearnArgs,
+    direction: Direction,
+    describe: &str,
+) -> anyhow::Result<()> {
+    let scenario = bench.scenario;
+    let curve = learning_curve(bench, 0..args.runs, args.cycles, direction)?;
+    if let Some(path) = &args.plot {
+        let title = format!(
+            "Learning curve: {} transitions of {} plants learning from scratch, per cycle",
+            direction_name(direction),
+            args.runs
+        );
+        bench_figures::write(&bench_figures::learning_curve(&curve, &title), path)?;
+    }
+    if args.json {
+        return print_json(&LearnCurveJson {
+            controller: bench.controller.name(),
+            direction,
+            scenario: &scenario.name,
+            seed: scenario.seed,
+            runs: args.runs,
+            cycles: &curve,
+        });
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "learning curve (lq-learn), {} {} cycles on each of {} plants (runs 0-{}); scenario {describe}, seed {}",
+        args.cycles,
+        direction_name(direction),
+        args.runs,
+        args.runs - 1,
+        scenario.seed
+    )?;
+    let rows: Vec<(String, String)> = curve
+        .iter()
+        .map(|c| {
+            let (v, t) = (&c.summary.contact_velocity_mps, &c.summary.transition_ms);
+            (
+                format!("cycle {}", c.cycle),
+                format!(
+                    "contact mean {} p99 {} max {} m/s, transition mean {} p99 {} ms, failures {} of {}",
+                    fmt_opt(v.mean, 3),
+                    fmt_opt(v.p99, 3),
+                    fmt_opt(v.max, 3),
+                    fmt_opt(t.mean, 3),
+                    fmt_opt(t.p99, 3),
+                    c.summary.failures,
+                    c.summary.runs
+                ),
+            )
+        })
+        .collect();
+    let rows: Vec<(&str, String)> = rows.iter().map(|(a, b)| (a.as_str(), b.clone())).collect();
+    print_rows(&mut out, &rows)?;
+    if let Some(path) = &args.plot {
+        writeln!(out, "figure: {}", path.display())?;
     }
     Ok(())
 }

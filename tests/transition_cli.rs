@@ -423,6 +423,73 @@ fn learn_reports_every_cycle_and_draws_fig_16() {
 }
 
 #[test]
+fn learn_over_many_plants_reports_each_cycle_over_the_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let plot = dir.path().join("curve.svg");
+    let out = ok(&[
+        "valve",
+        "learn",
+        "--runs",
+        "6",
+        "--cycles",
+        "3",
+        "--json",
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["controller"], "lq-learn");
+    assert_eq!(v["runs"], 6);
+    let cycles = v["cycles"].as_array().unwrap();
+    assert_eq!(cycles.len(), 3);
+    for (k, c) in cycles.iter().enumerate() {
+        assert_eq!(c["cycle"], k + 1);
+        assert_eq!(c["runs"], 6);
+        assert_eq!(c["contact_velocity_mps"]["n"], 6, "{c}");
+        let (mean, max) = (
+            c["contact_velocity_mps"]["mean"].as_f64().unwrap(),
+            c["contact_velocity_mps"]["max"].as_f64().unwrap(),
+        );
+        assert!(0.0 < mean && mean <= max && max < 1.0, "{c}");
+        assert!(c["transition_ms"]["p99"].as_f64().unwrap() > 3.0, "{c}");
+        assert_eq!(c["failures"], 0, "{c}");
+    }
+    assert_svg(
+        &plot,
+        &[
+            "contact velocity [m/s]",
+            "p99",
+            "transition [ms]",
+            "failed runs [of 6]",
+        ],
+    );
+    let table = ok(&["valve", "learn", "--runs", "3", "--cycles", "2"]);
+    assert!(
+        table.contains("on each of 3 plants") && table.contains("cycle 2") && table.contains("p99"),
+        "{table}"
+    );
+    let err = fails(&["valve", "learn", "--runs", "0"], 2);
+    assert!(err.contains("--runs") && err.contains("got 0"), "{err}");
+    let t = dir.path().join("t.toml");
+    let err = fails(
+        &[
+            "valve",
+            "learn",
+            "--runs",
+            "2",
+            "--learned",
+            t.to_str().unwrap(),
+        ],
+        2,
+    );
+    assert!(
+        err.contains("--learned") && err.contains("--runs 2"),
+        "{err}"
+    );
+    assert!(!t.exists(), "a refused run wrote the learned table");
+}
+
+#[test]
 fn the_global_params_file_is_the_base_of_plant_and_model() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(repo_file("deploy/config/actuator.toml")).unwrap();

@@ -3,6 +3,7 @@
 //!
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--poles] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
+//! [--curve K (the learning curve of K cycles over the runs)]
 //! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
 //! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
@@ -25,6 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut list = false;
     let mut poles = false;
     let mut cycles = 0u32;
+    let mut curve = 0u32;
     let mut trace_run = 0u64;
     let mut trace_at: Option<u32> = None;
     let mut sets: Vec<(String, f64)> = Vec::new();
@@ -39,6 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--list" => list = true,
             "--poles" => poles = true,
             "--cycles" => cycles = args.next().ok_or("--cycles needs K")?.parse()?,
+            "--curve" => curve = args.next().ok_or("--curve needs K")?.parse()?,
             "--run" => trace_run = args.next().ok_or("--run needs K")?.parse()?,
             "--at" => trace_at = Some(args.next().ok_or("--at needs K")?.parse()?),
             "--trace" => trace_file = Some(args.next().ok_or("--trace needs a file")?),
@@ -92,6 +95,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let bench = Testbench::with_config(&scenario, choice, config)?;
     if poles {
         print_poles(&scenario, &config)?;
+    }
+    if curve > 0 {
+        // The learning curve over the runs: which cycle the learning settles by, and where.
+        let figures = camless_testbench::learning_curve(
+            &bench,
+            0..runs,
+            curve,
+            camless_testbench::Direction::Opening,
+        )?;
+        for c in &figures {
+            let (v, t) = (&c.summary.contact_velocity_mps, &c.summary.transition_ms);
+            let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+            println!(
+                "cycle {:3}: contact mean {} p99 {} max {} | transition {} p99 {} | failures {}",
+                c.cycle,
+                f(v.mean),
+                f(v.p99),
+                f(v.max),
+                f(t.mean),
+                f(t.p99),
+                c.summary.failures
+            );
+        }
+        return Ok(());
     }
     if cycles > 0 {
         let mut session = bench.session(

@@ -16,6 +16,7 @@
 //!
 //! [`ValveController`]: camless_control::ValveController
 
+pub mod learning_curve;
 pub mod robustness;
 pub mod runner;
 pub mod scenario;
@@ -23,6 +24,7 @@ pub mod seeds;
 pub mod stats;
 
 pub use camless_control::{LearnedTable, OpenLoopCatch, StateEstimate};
+pub use learning_curve::{learning_curve, learning_cycle, CycleFigures};
 pub use robustness::{departures, grid, run_grid, Departure, GridOutcome, GridPoint, PlantParam};
 pub use runner::{
     run, run_many, run_traced, warmup_cycles, ControllerChoice, DesignCache, Direction, Failures,

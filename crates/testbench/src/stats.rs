@@ -1,7 +1,7 @@
 //! Statistics over runs, as the paper's Table 1 reports them (mean, sigma, max, min) plus the
 //! 99th percentile and the failure counts.
 
-use crate::runner::RunResult;
+use crate::runner::{RunResult, TransitionOutcome};
 use serde::Serialize;
 
 /// Mean, standard deviation, extremes and 99th percentile of one quantity over the runs that
@@ -77,7 +77,12 @@ pub struct Summary {
 
 impl Summary {
     pub fn of(results: &[RunResult]) -> Self {
-        let o = || results.iter().map(|r| &r.outcome);
+        Self::of_outcomes(results.iter().map(|r| &r.outcome))
+    }
+
+    /// The figures of a set of transitions.
+    pub fn of_outcomes<'a>(outcomes: impl Iterator<Item = &'a TransitionOutcome> + Clone) -> Self {
+        let o = || outcomes.clone();
         let mut by_kind = FailureCounts::default();
         for x in o() {
             let f = x.failures;
@@ -87,7 +92,7 @@ impl Summary {
             by_kind.late += usize::from(f.late);
         }
         Self {
-            runs: results.len(),
+            runs: o().count(),
             contact_velocity_mps: Stat::of(o().filter_map(|x| x.contact_velocity_mps)),
             transition_ms: Stat::of(o().filter_map(|x| x.transition_ms)),
             release_delay_ms: Stat::of(o().filter_map(|x| x.release_delay_ms)),

@@ -5,7 +5,7 @@
 
 use camless_control::Seat;
 use camless_testbench::{
-    run_many, ControllerChoice, Direction, RunOptions, Scenario, Summary, Testbench,
+    learning_curve, run_many, ControllerChoice, Direction, RunOptions, Scenario, Summary, Testbench,
 };
 
 fn summary(c: ControllerChoice, runs: std::ops::Range<u64>, direction: Direction) -> Summary {
@@ -192,4 +192,40 @@ fn self_sensing_estimates_the_approach_closer_and_lands_softer() {
         sensed.contact_velocity_mps.mean.unwrap(),
     );
     assert!(b < 0.85 * a, "mean contact velocity {a} -> {b} m/s");
+}
+
+#[test]
+fn the_learning_settles_within_ten_cycles_on_every_thread_count() {
+    let scenario = Scenario::paper();
+    let bench = Testbench::new(&scenario, ControllerChoice::LqLearn).unwrap();
+    let curve_on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| learning_curve(&bench, 0..50, 10, Direction::Opening).unwrap())
+    };
+    let curve = curve_on(2);
+    assert_eq!(curve, curve_on(1), "the curve depends on the thread count");
+    let mean = |c: usize| curve[c].summary.contact_velocity_mps.mean.unwrap();
+    // Measured (50 plants of the paper scenario, `camless valve learn --runs 50`): 0.168 m/s in
+    // the first cycle, 0.141-0.149 from the third on. The learning is settled when the later
+    // cycles no longer fall.
+    let first = mean(0);
+    let settled: Vec<f64> = (2..10).map(mean).collect();
+    for (k, v) in settled.iter().enumerate() {
+        assert!(
+            *v < 0.9 * first,
+            "cycle {}: {v} m/s after {first} in cycle 1",
+            k + 3
+        );
+    }
+    let (lo, hi) = settled
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+    assert!(hi - lo < 0.02, "cycles 3-10 still move: {settled:?}");
+    for c in &curve {
+        assert_eq!(c.summary.failures, 0, "cycle {}: {:?}", c.cycle, c.summary);
+        assert_eq!(c.summary.runs, 50);
+    }
 }
