@@ -36,6 +36,10 @@ pub struct ApproachFit {
     s: [f64; APPROACH_CAPACITY],
     len: usize,
     closed: bool,
+    /// The last sample farther than the band, and the first nearer: a fast approach crosses
+    /// the band in fewer samples than a fit needs, and is timed between these.
+    before: Option<(f64, f64)>,
+    after: Option<(f64, f64)>,
 }
 
 impl Default for ApproachFit {
@@ -45,6 +49,8 @@ impl Default for ApproachFit {
             s: [0.0; APPROACH_CAPACITY],
             len: 0,
             closed: false,
+            before: None,
+            after: None,
         }
     }
 }
@@ -59,18 +65,42 @@ impl ApproachFit {
         let gap = z0 - s;
         if gap < APPROACH_BAND_M.1 {
             self.closed = true;
-        } else if gap <= APPROACH_BAND_M.0 && self.len < APPROACH_CAPACITY {
+            self.after = Some((time_s, s));
+        } else if gap > APPROACH_BAND_M.0 {
+            self.before = Some((time_s, s));
+        } else if self.len < APPROACH_CAPACITY {
             self.t[self.len] = time_s;
             self.s[self.len] = s;
             self.len += 1;
         }
     }
 
-    /// The least-squares speed through the samples [m/s], if there are at least three and the
-    /// armature went on through the band.
+    /// The speed through the band [m/s], once the armature has gone on through it: the
+    /// least-squares slope of the samples in it if there are at least three, else (an approach
+    /// too fast for a fit: 90 um at 20 kHz is under three samples above 0.6 m/s, and a learning
+    /// that took such a flight for a stall would add flux to the hardest landings) the slope
+    /// between the last sample before the band and the first past it.
     pub fn speed(&self) -> Option<f64> {
-        if self.len < 3 || !self.closed {
+        if !self.closed {
             return None;
+        }
+        self.fit()
+    }
+
+    /// The speed of a flight that landed: as [`Self::speed`], but the band need not have
+    /// closed. A landing declared on the estimate can come while the sensor, a few micrometres
+    /// off, still reads the armature inside the band's near edge; it was not a stall.
+    pub fn landed_speed(&self) -> Option<f64> {
+        if self.closed {
+            return self.fit();
+        }
+        (self.len >= 3).then(|| self.fit()).flatten()
+    }
+
+    fn fit(&self) -> Option<f64> {
+        if self.len < 3 {
+            let ((t0, s0), (t1, s1)) = (self.before?, self.after?);
+            return (t1 > t0).then(|| (s1 - s0) / (t1 - t0));
         }
         let n = self.len as f64;
         let (t, s) = (&self.t[..self.len], &self.s[..self.len]);
@@ -240,5 +270,68 @@ impl ErrorSampler {
         };
         *self = Self::default();
         e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Samples at 20 kHz of an approach at `speed` towards a seat at 4 mm, from 0.5 mm off it
+    /// to the seat.
+    fn approach(speed: f64) -> ApproachFit {
+        let (z0, dt) = (4e-3, 50e-6);
+        let mut fit = ApproachFit::default();
+        let mut k = 0;
+        loop {
+            let t = k as f64 * dt;
+            let s = (z0 - 0.5e-3 + speed * t).min(z0);
+            fit.observe(z0, t, s);
+            if s >= z0 {
+                return fit;
+            }
+            k += 1;
+        }
+    }
+
+    #[test]
+    fn the_approach_speed_is_measured_slow_or_fast() {
+        for speed in [0.05, 0.1, 0.4, 0.6, 1.0, 2.0] {
+            let v = approach(speed).speed();
+            let v = v.unwrap_or_else(|| panic!("{speed} m/s: no speed"));
+            assert!(
+                (v - speed).abs() < 1e-9 * speed.max(1.0),
+                "{speed} m/s measured as {v}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_landing_declared_inside_the_band_keeps_its_speed() {
+        let (z0, dt) = (4e-3, 50e-6);
+        let mut fit = ApproachFit::default();
+        // 0.1 m/s up to 12 um off the seat, where the landing is declared.
+        for k in 0..100 {
+            let s = z0 - 0.5e-3 + 0.1 * k as f64 * dt;
+            if z0 - s < 12e-6 {
+                break;
+            }
+            fit.observe(z0, k as f64 * dt, s);
+        }
+        assert_eq!(fit.speed(), None);
+        let v = fit.landed_speed().unwrap();
+        assert!((v - 0.1).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn an_approach_that_stops_short_of_the_band_s_near_edge_has_no_speed() {
+        let (z0, dt) = (4e-3, 50e-6);
+        let mut fit = ApproachFit::default();
+        for k in 0..100 {
+            // Comes within 50 um and stays there.
+            let s = (z0 - 0.5e-3 + 0.2 * k as f64 * dt).min(z0 - 50e-6);
+            fit.observe(z0, k as f64 * dt, s);
+        }
+        assert_eq!(fit.speed(), None);
     }
 }

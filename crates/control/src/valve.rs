@@ -1171,7 +1171,7 @@ impl ValveController {
         };
         let grid = design.direction(to).learning;
         self.last_error_norm_m = self.sampler.finish(&grid, landed);
-        let speed_error = match self.flight.approach.speed() {
+        let speed_error = match self.flight.approach.landed_speed() {
             Some(v) if landed && !self.flight.captured => v - settings.learning_target_mps,
             _ => -settings.learning_target_mps.max(0.1),
         };
