@@ -274,6 +274,7 @@ impl ErrorSampler {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

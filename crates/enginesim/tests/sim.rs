@@ -510,3 +510,31 @@ fn the_scheduler_plans_with_the_engine_files_valve_timing() {
     });
     assert_eq!(run(&config).total.infeasible, 0);
 }
+
+#[test]
+fn on_a_160_v_rail_the_valves_plan_for_the_supply_they_measure() {
+    // The drivers' rail 20 V below the 180 V the controllers' model was written for. Measured
+    // (the paper scenario's supply sensor), every transition of 30 cycles lands; blind, some
+    // exhaust openings, planned for volts the rail does not have, fail (seed 1: 7 in 100
+    // cycles, docs/sim.md).
+    let at = |toml: &str| {
+        simulate(
+            &EngineConfig::default(),
+            &Scenario::from_toml_str(toml).expect("scenario"),
+            ControllerChoice::Lq,
+            SimOptions {
+                rpm: 1500.0,
+                load: 0.6,
+                cycles: 30,
+                seed: 1,
+            },
+        )
+        .expect("simulation")
+        .total
+    };
+    let measured = at("supply_v = 160.0");
+    assert_eq!(measured.failures, 0, "{measured:?}");
+    assert_eq!(measured.landed, measured.transitions, "{measured:?}");
+    let blind = at("supply_v = 160.0\n[sensors.supply]\nmeasured = false");
+    assert!(blind.failures > 0, "{blind:?}");
+}

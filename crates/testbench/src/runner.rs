@@ -176,7 +176,7 @@ impl<'a> Testbench<'a> {
         }
         let design = match config.kind {
             ControllerKind::Lq(settings) => Some(cache.design(
-                &scenario.model,
+                &scenario.controller_model(),
                 settings,
                 config.sample_hz,
                 config.command_delay_s,
@@ -199,10 +199,13 @@ impl<'a> Testbench<'a> {
     /// A controller of this kind holding on `seat`.
     fn controller_on(&self, seat: Seat) -> Result<ValveController, RunError> {
         Ok(match &self.design {
-            Some(d) => {
-                ValveController::with_design(self.config, self.scenario.model, seat, d.clone())
-            }
-            None => ValveController::new(self.config, self.scenario.model, seat)?,
+            Some(d) => ValveController::with_design(
+                self.config,
+                self.scenario.controller_model(),
+                seat,
+                d.clone(),
+            ),
+            None => ValveController::new(self.config, self.scenario.controller_model(), seat)?,
         })
     }
 

@@ -80,7 +80,8 @@ pub enum SpreadDistribution {
     Normal,
 }
 
-/// The position and current sensors (one current sensor per coil, same settings).
+/// The position and current sensors (one current sensor per coil, same settings), and the
+/// drivers' supply measurement.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Sensors {
@@ -88,6 +89,24 @@ pub struct Sensors {
     pub position: SensorParams,
     /// Coil current [A].
     pub current: SensorParams,
+    /// The coil drivers' supply rail (DC link) [V].
+    pub supply: SupplySensor,
+}
+
+/// The supply rail as the controller reads it: once, at power-up, averaged so long that its
+/// noise does not matter, and rounded to `quantization` [V]. A controller that measures it
+/// plans and clips its voltages to the rail it has, not the one its model was written for:
+/// planned for 180 V on a 160 V rail, its full-supply phases (the release pulse, the flux
+/// build-up) fall short by 20 V where it believes it has them, and the observer integrates
+/// volts the coil never saw.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupplySensor {
+    /// Whether the controller reads the rail; `false`: it believes `model.driver.supply_v`.
+    pub measured: bool,
+    /// The reading's step [V]: the controller designs for the rail rounded to it, so rails a
+    /// fraction of a step apart share one design.
+    pub quantization: f64,
 }
 
 /// Gas force against the opening, along +z (towards the closed seat). It acts during opening
@@ -334,6 +353,27 @@ impl Scenario {
         Ok(scenario)
     }
 
+    /// The supply rail the controller designs for [V]: the true rail as its sensor reads it
+    /// ([`SupplySensor`]), or what its model says if it does not measure it.
+    pub fn controller_supply_v(&self) -> f64 {
+        let sensor = &self.sensors.supply;
+        if !sensor.measured {
+            return self.model.driver.supply_v;
+        }
+        if sensor.quantization > 0.0 {
+            (self.supply_v / sensor.quantization).round() * sensor.quantization
+        } else {
+            self.supply_v
+        }
+    }
+
+    /// What the controller designs with and believes: the model, on the supply it measures.
+    pub fn controller_model(&self) -> ActuatorParams {
+        let mut model = self.model;
+        model.driver.supply_v = self.controller_supply_v();
+        model
+    }
+
     /// The scenario as TOML (every field written out), readable by [`Self::from_toml_str`].
     pub fn to_toml_string(&self) -> String {
         toml::to_string(self).expect("a scenario always serialises")
@@ -360,6 +400,19 @@ impl Scenario {
             .validate()
             .map_err(|error| ScenarioError::Params {
                 which: "model",
+                error,
+            })?;
+        check(
+            "sensors.supply.quantization",
+            self.sensors.supply.quantization,
+            0.0,
+            100.0,
+            "in 0..=100 V",
+        )?;
+        self.controller_model()
+            .validate()
+            .map_err(|error| ScenarioError::Params {
+                which: "model (with the measured supply)",
                 error,
             })?;
         self.spread.validate()?;

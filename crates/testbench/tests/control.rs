@@ -229,3 +229,34 @@ fn the_learning_settles_within_ten_cycles_on_every_thread_count() {
         assert_eq!(c.summary.runs, 50);
     }
 }
+
+#[test]
+fn on_a_low_supply_the_measured_rail_keeps_the_flights_on_time() {
+    // 160 V, the lowest rail, with the model written for 180 V: measured, the
+    // controller plans for the rail it has; blind, it plans full-supply phases it cannot get.
+    let runs = |toml: &str| {
+        let scenario = Scenario::from_toml_str(toml).unwrap();
+        Summary::of(
+            &run_many(
+                &scenario,
+                &ControllerChoice::Lq,
+                0..50,
+                &RunOptions::default(),
+            )
+            .unwrap(),
+        )
+    };
+    let measured = runs("supply_v = 160.0");
+    let blind = runs("supply_v = 160.0\n[sensors.supply]\nmeasured = false");
+    // Measured: 0.212 m/s in 3.774 ms, none failed; blind: 6 of 50 late, 4.300 ms.
+    assert_eq!(measured.failures, 0, "{measured:?}");
+    assert!(blind.failures > 0, "{blind:?}");
+    let (t_measured, t_blind) = (
+        measured.transition_ms.mean.unwrap(),
+        blind.transition_ms.mean.unwrap(),
+    );
+    assert!(
+        t_measured < 3.85 && t_blind > 4.0,
+        "{t_measured} ms against {t_blind} ms"
+    );
+}

@@ -66,6 +66,34 @@ fn supply_overrides_the_plant_only() {
 }
 
 #[test]
+fn the_controller_designs_for_the_supply_it_measures() {
+    let s = Scenario::paper();
+    assert!(s.sensors.supply.measured);
+    assert_eq!(s.sensors.supply.quantization, 5.0);
+    assert_eq!(s.controller_supply_v(), 180.0);
+    assert_eq!(s.controller_model(), s.model);
+    for (rail, read) in [
+        (160.0, 160.0),
+        (162.4, 160.0),
+        (162.6, 165.0),
+        (200.0, 200.0),
+    ] {
+        let s = Scenario::from_toml_str(&format!("supply_v = {rail}")).unwrap();
+        assert_eq!(s.controller_supply_v(), read, "rail {rail} V");
+        assert_eq!(s.controller_model().driver.supply_v, read);
+        // Only the supply: the rest of the model is the controller's belief, untouched.
+        assert_eq!(s.controller_model().magnet, s.model.magnet);
+        assert_eq!(s.model.driver.supply_v, 180.0);
+    }
+    let blind =
+        Scenario::from_toml_str("supply_v = 160.0\n[sensors.supply]\nmeasured = false").unwrap();
+    assert_eq!(blind.controller_supply_v(), 180.0);
+    let exact =
+        Scenario::from_toml_str("supply_v = 162.4\n[sensors.supply]\nquantization = 0.0").unwrap();
+    assert_eq!(exact.controller_supply_v(), 162.4);
+}
+
+#[test]
 fn a_base_actuator_replaces_the_nominal_one() {
     let mut base = ActuatorParams::default();
     base.magnet.resistance_ohm = 4.5;
@@ -119,6 +147,12 @@ fn out_of_range_values_name_field_value_and_range() {
             "0..=30",
         ),
         ("supply_v = -5.0", "supply_v", "-5", "1..=1000"),
+        (
+            "[sensors.supply]\nquantization = 500.0",
+            "sensors.supply.quantization",
+            "500",
+            "0..=100",
+        ),
         (
             "control_delay_us = 5000.0",
             "control_delay_us",
