@@ -153,14 +153,17 @@ pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) ->
 /// landing until it flies instead of creeping (0.45 m/s, docs/control.md).
 pub const ENGINE_OPENING_PLAN_CONTACT_MPS: f64 = 0.15;
 
-/// The softest contact velocity an engine valve's closing plan asks for [m/s]: the closings
-/// keep the controller's own plan (0.2 m/s for `lq`) unless it is softer (0.1 m/s for
-/// `lq-learn`, which this raises). At 0.1 m/s one exhaust closing of seed 3 (`lq-learn`, cycle
-/// 0) stalled and came 1 ms late at 1500 rpm and load 0.6; at 0.15 for `lq` too the engine
-/// landed softer (0.219 m/s against 0.242 over 200 cycles of seed 1) but with the supply at
-/// 160 V instead of the 180 V the controller believes, the exhaust closings of one valve failed
-/// 80 times in 100 cycles (7 with the plan at 0.2; docs/sim.md).
-pub const ENGINE_CLOSING_PLAN_MIN_CONTACT_MPS: f64 = 0.15;
+/// The contact velocity an engine valve's closing plan asks for [m/s], with `lq` (whose own
+/// plan asks 0.2 m/s) and `lq-learn` (0.1) alike. At 0.1 m/s one exhaust closing of seed 3
+/// (`lq-learn`, cycle 0) stalled and came 1 ms late at 1500 rpm and load 0.6. `lq` kept its 0.2
+/// while a 160 V rail, with the controller believing 180 V, failed one valve's exhaust closings
+/// 80 times in 100 cycles at 0.15 (7 at 0.2); since the controller reads the rail
+/// (`sensors.supply` of the scenario) none fails at either. At 0.15 the I4 at 1500 rpm and load
+/// 0.6 lands at 0.219 m/s with `lq` instead of 0.242 over 200 cycles of seed 1 (seeds 2-5:
+/// 0.202-0.235 instead of 0.223-0.256), no transition failing there, at full load, in the rpm
+/// sweeps at loads 0.6 and 1, at 160 and 200 V, with 10 um of noise or the PWM drive
+/// (docs/sim.md).
+pub const ENGINE_CLOSING_PLAN_CONTACT_MPS: f64 = 0.15;
 
 /// An engine valve's capture speed without gas [m/s]: a stall inside 1 mm of the seat is
 /// caught at 0.1 m/s instead of the bench's 0.2, which pulled soft landings in hard; openings
@@ -179,20 +182,16 @@ pub const ENGINE_FLOOR_GAP_M: f64 = 20e-6;
 pub const ENGINE_SELF_SENSING_GAP_M: f64 = 0.5e-3;
 
 /// The controller configuration of an engine valve: `controller`'s, its openings planned at
-/// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] and its closings no softer than
-/// [`ENGINE_CLOSING_PLAN_MIN_CONTACT_MPS`],
+/// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] and its closings at [`ENGINE_CLOSING_PLAN_CONTACT_MPS`],
 /// the softer capture and floor of transitions without gas, and self-sensing near the seat
 /// (an LQ controller; open loop unchanged). What these bought (docs/sim.md, 2026-12-24): the
-/// I4 at 1500 rpm, load 0.6, 200 cycles, seeds 1-5, from 0.241-0.278 to 0.223-0.256 m/s with
+/// I4 at 1500 rpm, load 0.6, 200 cycles, seeds 1-5, from 0.241-0.278 to 0.202-0.235 m/s with
 /// `lq` and to 0.144-0.161 with `lq-learn` (0.177 seed 1 before), no transition failing.
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
     let mut config = controller.config();
     if let ControllerKind::Lq(settings) = &mut config.kind {
         settings.plan.opening_contact_velocity_mps = Some(ENGINE_OPENING_PLAN_CONTACT_MPS);
-        settings.plan.contact_velocity_mps = settings
-            .plan
-            .contact_velocity_mps
-            .max(ENGINE_CLOSING_PLAN_MIN_CONTACT_MPS);
+        settings.plan.contact_velocity_mps = ENGINE_CLOSING_PLAN_CONTACT_MPS;
         settings.capture_velocity_mps = ENGINE_CAPTURE_VELOCITY_MPS;
         settings.floor_gap_m = ENGINE_FLOOR_GAP_M;
         settings.observer.self_sensing = Some(camless_control::observer::SelfSensing {

@@ -111,9 +111,10 @@ fn at_4000_rpm_and_full_load_the_cylinders_run_at_a_limited_load_and_the_valves_
     // valves land against; the scheduler limits the load. Flying the full load with a fixed
     // 5.5 ms exhaust opening failed 51 of 640 transitions over 20 cycles, the exhaust closings
     // 25 degrees late (p99) behind their openings. The limited load puts the exhaust openings
-    // near the 285 N ceiling, at the edge of the catch: over seeds 1-3 one opening of 960
-    // transitions (seed 1, c4.ex2, cycle 9) touches after 6.9 ms and is not resting when its
-    // closing is due.
+    // near the 285 N ceiling, at the edge of the catch: over seeds 1-3, with `lq`'s closings
+    // planned at 0.2 m/s, one opening of 960 transitions (seed 1, c4.ex2, cycle 9) touched
+    // after 6.9 ms and was not resting when its closing was due; at 0.15 m/s none fails, and
+    // one is still allowed at this edge.
     let mut failures = 0;
     for seed in 1..=3 {
         let report = run_seeded(4000.0, 1.0, 10, seed);
@@ -272,7 +273,8 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // the timing error p99 is within a crank degree, and each edge (at the checking lift) lies
     // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
     // asked (docs/sim.md); its bound, and the timing bound of 0.5 degrees, only catch a
-    // regression (0.242 m/s and 0.265 degrees today; 0.254 m/s before the engine valves'
+    // regression (0.219 m/s and 0.261 degrees today; 0.242 m/s with `lq`'s closings at
+    // 0.2 m/s, 0.254 m/s before the engine valves'
     // softer capture and floor and their self-sensing, 0.283 m/s before the exhaust openings'
     // balance cap, 0.328 and 0.624 degrees timed at the seat).
     let report = simulate(
@@ -294,7 +296,7 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     let p99 = t.timing_error_p99_deg.expect("timing");
     assert!(p99 <= 0.5, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.25, "mean contact velocity {v} m/s");
+    assert!(v < 0.23, "mean contact velocity {v} m/s");
     for e in &report.events {
         let (Some(depart), Some(edge), Some(touch)) = (e.depart_deg, e.actual_deg, e.touch_deg)
         else {
