@@ -56,6 +56,14 @@ pub struct LqSettings {
     /// Mid-stroke marks at -/+ this position (travel frame) between which the flight's pace is
     /// timed [m].
     pub pace_mark_m: f64,
+    /// How much of the measured pace (rho) the law takes for a spring error rather than a mass
+    /// error, 0..=1. Both change the pace alike, so the speed asked is scaled by rho either
+    /// way; springs rho^2 stiffer need rho^2 the force, a lighter armature the same force, so
+    /// the forces asked are scaled by rho^(2 share). 1 (`lq`): all springs, whose error matters
+    /// most on the seat; the learning controller, which puts a wrong energy right from cycle
+    /// to cycle, takes half ([`LEARNING_PACE_SPRING_SHARE`]). The observer's model takes rho^2
+    /// the springs either way.
+    pub pace_spring_share: f64,
     /// Near the seat, an estimated approach speed below this gets the full supply [m/s].
     pub capture_velocity_mps: f64,
     /// The capture speed of an opening planned against a gas force [m/s]: the gas pushes a
@@ -115,6 +123,7 @@ impl Default for LqSettings {
             switch_gap_m: 0.5e-3,
             gas_switch_gap_m: 1.0e-3,
             pace_mark_m: 2.0e-3,
+            pace_spring_share: 1.0,
             capture_velocity_mps: 0.2,
             gas_capture_velocity_mps: 0.2,
             capture_gap_m: 1.0e-3,
@@ -134,8 +143,8 @@ impl Default for LqSettings {
 /// The contact velocity the learning controller's plan lands with on the model [m/s] (the
 /// plain LQ's: 0.2). Over 1000 runs of the paper scenario (`camless valve transition
 /// --controller lq-learn --runs 1000 --seed S`, S = 1, 2, 3) this and
-/// [`LEARNING_NEAR_VELOCITY_MPS`] land at 0.147-0.150 m/s (p99 0.242-0.245) in 3.83-3.84 ms
-/// and fail none; with the plain LQ's plan and weight (commit 8db1cdc) 0.179-0.182 m/s (p99
+/// [`LEARNING_NEAR_VELOCITY_MPS`] land at 0.147-0.150 m/s (p99 0.232-0.238) in 3.83-3.84 ms
+/// and fail none (p99 0.242-0.245 before [`LEARNING_PACE_SPRING_SHARE`]); with the plain LQ's plan and weight (commit 8db1cdc) 0.179-0.182 m/s (p99
 /// 0.273-0.278) in the same time, one run late on seed 1. In the engine it plans the closings,
 /// its openings take the engine's plan (`engine_controller_config` in camless-enginesim).
 pub const LEARNING_PLAN_CONTACT_MPS: f64 = 0.1;
@@ -143,6 +152,15 @@ pub const LEARNING_PLAN_CONTACT_MPS: f64 = 0.1;
 /// The learning controller's near-stage speed weight, the largest acceptable speed error [m/s]
 /// (the plain LQ's: 0.05).
 pub const LEARNING_NEAR_VELOCITY_MPS: f64 = 0.2;
+
+/// The learning controller's [`LqSettings::pace_spring_share`] (the plain LQ's: 1). On the
+/// robustness grid (`camless valve robustness --controller lq-learn --runs 20`, 20 runs per
+/// point) it holds at mass +15 % (3 of 20 late with all of the pace taken for the springs) and
+/// at 16 points instead of 15, closings at 18 instead of 17; over 1000 runs of the paper
+/// scenario the same 0.147 m/s (p99 0.237 against 0.242) in 3.838 ms, none failing. For the
+/// plain LQ half fails 14 runs at springs -15 % (bounce), which the learning does not get to
+/// put right: it keeps 1.
+pub const LEARNING_PACE_SPRING_SHARE: f64 = 0.5;
 
 /// Which law drives the catching coil during the flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -179,6 +197,7 @@ impl ControllerKind {
                 velocity_mps: LEARNING_NEAR_VELOCITY_MPS,
                 ..plain.near
             },
+            pace_spring_share: LEARNING_PACE_SPRING_SHARE,
             ..plain
         })
     }
@@ -1011,8 +1030,10 @@ impl ValveController {
         // Once the sensor has seen the motion, everything is looked up by position: a plant
         // that swings faster or slower than the model meets the same flux at the same place.
         // The pace measured mid-stroke (rho) scales what is asked there: the speed by rho and,
-        // taking the pace for a spring error, the forces by rho^2, so the flux by rho.
+        // taking the pace for a spring error by the settings' share, the forces by
+        // rho^(2 share), so the flux by rho^share.
         let pace = self.pace.ratio();
+        let force_pace = pace.powf(settings.pace_spring_share);
         let r = dir.reference.at_position(s_hat);
         let v_ref = pace * r.velocity_mps;
         if gap_hat <= APPROACH_GAP_M {
@@ -1053,8 +1074,8 @@ impl ValveController {
                 pace
             };
             (
-                pace * then.flux_wb,
-                pace * speed_ratio * (end.voltage_v - r_coil * end.current_a),
+                force_pace * then.flux_wb,
+                force_pace * speed_ratio * (end.voltage_v - r_coil * end.current_a),
             )
         } else {
             // Before the sensor sees the motion, position says nothing: the plan by the clock
@@ -1073,8 +1094,8 @@ impl ValveController {
             let springs = settings.floor_margin
                 * 2.0
                 * self.model.mechanical.spring_n_per_m
-                * pace
-                * pace
+                * force_pace
+                * force_pace
                 * s_then;
             let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_then, springs);
             let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - flux_then);

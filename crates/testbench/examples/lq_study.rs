@@ -10,7 +10,7 @@
 //! floor_um, floor_margin, switch_mm, gas_switch_mm, gas_capture, gas_floor_um (the switch gap,
 //! capture speed and floor gap of an opening planned against gas), near_v, near_i, far_i, obs_w (observer bandwidth rad/s),
 //! obs_i (observer current correction 1/s), self_sense_mm (self-sensing gap, 0 for none),
-//! target (learning m/s), gain (learning). `--poles` prints, along the opening plan, the poles of
+//! target (learning m/s), gain (learning), pace_share (the pace's share taken for springs). `--poles` prints, along the opening plan, the poles of
 //! the catching dynamics linearised in flux coordinates, the current's change with the gap at
 //! the plan's flux, and the near stage's gains.
 
@@ -66,6 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "boost_mm" => s.plan.boost_gap_m = v * 1e-3,
                 "boost_v" => s.plan.boost_voltage_v = *v,
                 "capture" => s.capture_velocity_mps = *v,
+                "pace_share" => s.pace_spring_share = *v,
                 "gas_capture" => s.gas_capture_velocity_mps = *v,
                 "gas_floor_um" => s.gas_floor_gap_m = v * 1e-6,
                 "capture_mm" => s.capture_gap_m = v * 1e-3,
