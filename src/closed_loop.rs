@@ -722,6 +722,15 @@ pub fn learn(source: &ParamSource, args: &LearnArgs) -> anyhow::Result<()> {
     if !(1..=MAX_RUNS).contains(&args.runs) {
         usage!("--runs must be in 1..={MAX_RUNS}, got {}", args.runs);
     }
+    // Each cycle's figures keep every run's transition of that cycle until the end.
+    const MAX_LEARN_TRANSITIONS: u64 = 1_000_000;
+    if args.runs * u64::from(args.cycles) > MAX_LEARN_TRANSITIONS {
+        usage!(
+            "--runs times --cycles must be at most {MAX_LEARN_TRANSITIONS} (every run's transitions are kept for each cycle's figures), got {} x {}",
+            args.runs,
+            args.cycles
+        );
+    }
     if args.runs > 1 && args.learned.is_some() {
         usage!(
             "--learned is one valve's table: it goes with --runs 1, got --runs {}",

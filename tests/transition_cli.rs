@@ -470,6 +470,11 @@ fn learn_over_many_plants_reports_each_cycle_over_the_runs() {
     );
     let err = fails(&["valve", "learn", "--runs", "0"], 2);
     assert!(err.contains("--runs") && err.contains("got 0"), "{err}");
+    let err = fails(&["valve", "learn", "--runs", "5000", "--cycles", "1000"], 2);
+    assert!(
+        err.contains("at most 1000000") && err.contains("5000 x 1000"),
+        "{err}"
+    );
     let t = dir.path().join("t.toml");
     let err = fails(
         &[
