@@ -176,6 +176,15 @@ pub const ENGINE_CAPTURE_VELOCITY_MPS: f64 = 0.1;
 /// into the seat; without it (0) some plants' intake valves bounced (seed 4: 7 of 6400).
 pub const ENGINE_FLOOR_GAP_M: f64 = 20e-6;
 
+/// The learning gain of an engine valve (`lq-learn`; the bench's is 0.6,
+/// `LqSettings::learning_gain`). An engine valve learns over hundreds of cycles, and each
+/// change the learning makes to a flight moves its closing edge, which the valve's running
+/// estimates follow a cycle late: at 3000 rpm and load 0.6 (100 cycles, seed 1) the timing
+/// error p99 is 1.49 degrees at 0.3 against 2.08 at 0.6 (1.22 at 0.15, but landing harder,
+/// 0.149 m/s against 0.146). At 1500 rpm and load 0.6, 200 cycles, 0.143 m/s instead of 0.146,
+/// p99 0.270 degrees, no transition failing.
+pub const ENGINE_LEARNING_GAIN: f64 = 0.3;
+
 /// Inside this gap an engine valve's observer reads the gap from the coil current too
 /// (`observer::SelfSensing`, docs/control.md "Noise near the seat"): the velocity estimate's
 /// noise drives the catching flux there.
@@ -183,8 +192,8 @@ pub const ENGINE_SELF_SENSING_GAP_M: f64 = 0.5e-3;
 
 /// The controller configuration of an engine valve: `controller`'s, its openings planned at
 /// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] and its closings at [`ENGINE_CLOSING_PLAN_CONTACT_MPS`],
-/// the softer capture and floor of transitions without gas, and self-sensing near the seat
-/// (an LQ controller; open loop unchanged). What these bought (docs/sim.md, 2026-12-24): the
+/// the softer capture and floor of transitions without gas, self-sensing near the seat, and
+/// the learning gain [`ENGINE_LEARNING_GAIN`] (an LQ controller; open loop unchanged). What these bought (docs/sim.md, 2026-12-24): the
 /// I4 at 1500 rpm, load 0.6, 200 cycles, seeds 1-5, from 0.241-0.278 to 0.202-0.235 m/s with
 /// `lq` and to 0.144-0.161 with `lq-learn` (0.177 seed 1 before), no transition failing.
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
@@ -192,6 +201,7 @@ pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfi
     if let ControllerKind::Lq(settings) = &mut config.kind {
         settings.plan.opening_contact_velocity_mps = Some(ENGINE_OPENING_PLAN_CONTACT_MPS);
         settings.plan.contact_velocity_mps = ENGINE_CLOSING_PLAN_CONTACT_MPS;
+        settings.learning_gain = ENGINE_LEARNING_GAIN;
         settings.capture_velocity_mps = ENGINE_CAPTURE_VELOCITY_MPS;
         settings.floor_gap_m = ENGINE_FLOOR_GAP_M;
         settings.observer.self_sensing = Some(camless_control::observer::SelfSensing {

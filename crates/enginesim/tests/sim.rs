@@ -540,3 +540,29 @@ fn on_a_160_v_rail_the_valves_plan_for_the_supply_they_measure() {
     let blind = at("supply_v = 160.0\n[sensors.supply]\nmeasured = false");
     assert!(blind.failures > 0, "{blind:?}");
 }
+
+#[test]
+fn a_learning_valve_learns_slowly_enough_for_its_edges_to_follow() {
+    // lq-learn at 3000 rpm, load 0.6, 100 cycles (seed 1): every change the learning makes to
+    // a flight moves its closing edge, which the running estimates follow a cycle late. At the
+    // engine's learning gain (ENGINE_LEARNING_GAIN, 0.3) the timing error p99 is 1.49 degrees;
+    // at the bench's 0.6 it was 2.08, against 1.29 for lq.
+    let report = simulate(
+        &EngineConfig::default(),
+        &Scenario::paper(),
+        ControllerChoice::LqLearn,
+        SimOptions {
+            rpm: 3000.0,
+            load: 0.6,
+            cycles: 100,
+            seed: 1,
+        },
+    )
+    .expect("simulation");
+    let t = &report.total;
+    assert_eq!(t.failures, 0, "{t:?}");
+    let p99 = t.timing_error_p99_deg.expect("timing");
+    assert!(p99 < 1.7, "timing error p99 {p99} deg");
+    let v = t.contact_velocity_mean_mps.expect("contact");
+    assert!(v < 0.155, "mean contact velocity {v} m/s");
+}
