@@ -389,14 +389,24 @@ impl LqDesign {
 struct Pace {
     first_s: Option<f64>,
     ratio: Option<f64>,
+    /// The ratio the forces asked are scaled by: rho^(2 share) for the flux's rho^share
+    /// (`LqSettings::pace_spring_share`), found once with the ratio.
+    flux_ratio: Option<f64>,
     /// The previous sample (time, position), to place a crossing between samples.
     last: Option<(f64, f64)>,
 }
 
 impl Pace {
     /// Feeds a measured position `s` (travel frame) at `time_s`; returns the ratio once, when
-    /// the second mark is crossed.
-    fn observe(&mut self, time_s: f64, s: f64, mark: f64, model_s: [f64; 2]) -> Option<f64> {
+    /// the second mark is crossed (and keeps its power `spring_share` for the flux).
+    fn observe(
+        &mut self,
+        time_s: f64,
+        s: f64,
+        mark: f64,
+        model_s: [f64; 2],
+        spring_share: f64,
+    ) -> Option<f64> {
         let last = self.last.replace((time_s, s));
         if self.ratio.is_some() {
             return None;
@@ -416,6 +426,7 @@ impl Pace {
                 let measured = crossing(mark) - t0;
                 let rho = ((model_s[1] - model_s[0]) / measured.max(1e-6)).clamp(0.8, 1.25);
                 self.ratio = Some(rho);
+                self.flux_ratio = Some(rho.powf(spring_share));
                 self.ratio
             }
             _ => None,
@@ -424,6 +435,10 @@ impl Pace {
 
     fn ratio(&self) -> f64 {
         self.ratio.unwrap_or(1.0)
+    }
+
+    fn flux_ratio(&self) -> f64 {
+        self.flux_ratio.unwrap_or(1.0)
     }
 }
 
@@ -880,7 +895,13 @@ impl ValveController {
                     let s = to.direction() * m.position_m;
                     self.flight.approach.observe(z0, m.time_s, s);
                     let marks = design.direction(to).pace_marks_s;
-                    if let Some(rho) = self.pace.observe(m.time_s, s, settings.pace_mark_m, marks) {
+                    if let Some(rho) = self.pace.observe(
+                        m.time_s,
+                        s,
+                        settings.pace_mark_m,
+                        marks,
+                        settings.pace_spring_share,
+                    ) {
                         // The springs and the mass set the mid-stroke pace; attribute the
                         // difference to the springs, whose error matters most at the seat
                         // (docs/control.md): the law then asks rho^2 the model's forces.
@@ -1033,7 +1054,7 @@ impl ValveController {
         // taking the pace for a spring error by the settings' share, the forces by
         // rho^(2 share), so the flux by rho^share.
         let pace = self.pace.ratio();
-        let force_pace = pace.powf(settings.pace_spring_share);
+        let flux_pace = self.pace.flux_ratio();
         let r = dir.reference.at_position(s_hat);
         let v_ref = pace * r.velocity_mps;
         if gap_hat <= APPROACH_GAP_M {
@@ -1074,8 +1095,8 @@ impl ValveController {
                 pace
             };
             (
-                force_pace * then.flux_wb,
-                force_pace * speed_ratio * (end.voltage_v - r_coil * end.current_a),
+                flux_pace * then.flux_wb,
+                flux_pace * speed_ratio * (end.voltage_v - r_coil * end.current_a),
             )
         } else {
             // Before the sensor sees the motion, position says nothing: the plan by the clock
@@ -1094,8 +1115,8 @@ impl ValveController {
             let springs = settings.floor_margin
                 * 2.0
                 * self.model.mechanical.spring_n_per_m
-                * force_pace
-                * force_pace
+                * flux_pace
+                * flux_pace
                 * s_then;
             let floor_wb = crate::reference::flux_for_force(&self.model.magnet, gap_then, springs);
             let u_floor = r_coil * i_hat + gains.k[2] * (floor_wb - flux_then);
