@@ -204,7 +204,7 @@ enum Placement {
 /// that blowdown [N] (0 for an intake).
 type Placed = (Placement, f64, f64);
 
-/// Steps of [`exhaust_placement`]'s scan for the least blowdown an event is long enough for,
+/// Steps of [`Placer::exhaust`]'s scan for the least blowdown an event is long enough for,
 /// from the requested EVO's blowdown to the ceiling.
 const BLOWDOWN_SCAN_STEPS: usize = 16;
 
@@ -236,270 +236,222 @@ fn bisect(
     (lo, hi)
 }
 
-/// Bisection steps of [`bdc_edge_placement`]: the shift is found to 2^-24 of its range.
+/// Bisection steps of [`Placer::bdc_edge`]: the shift is found to 2^-24 of its range.
 const BDC_EDGE_BISECTIONS: usize = 24;
 
-/// The `hold_bdc_edge` placement of an infeasible event of `needed` crank degrees requested as
-/// `open..close` (cylinder degrees): the BDC edge kept (EVO of an exhaust, IVC of an intake) and
-/// the event extended across the gas-exchange TDC, unless the valve would then meet the piston;
-/// then moved towards the TDC-edge placement by the least angle that clears it. At the far
-/// end the TDC edge is the requested one, which the base timing's clearance check passed.
-#[allow(clippy::too_many_arguments)]
-fn bdc_edge_placement(
-    cfg: &EngineConfig,
-    kind: ValveKind,
-    open: f64,
-    close: f64,
-    needed: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-    evc_limit: Option<f64>,
-) -> (f64, f64) {
-    let extension = (needed - (close - open)).max(0.0);
-    // Shift 0: the BDC edge kept; shift = extension: the TDC edge kept.
-    let place = |shift: f64| match kind {
-        ValveKind::Exhaust => (open - shift, open - shift + needed),
-        ValveKind::Intake => (close + shift - needed, close + shift),
-    };
-    let clear = |shift: f64| {
-        let (o, c) = place(shift);
-        !check_event(cfg, o, c, rpm, timing.transition_s).interferes
-    };
-    // An exhaust event meets the piston with its closing flank: with the latest EVC that
-    // clears it known ([`latest_clear_evc`]), the least shift is the one that closes there.
-    // Checked once (an opening flank moved into the firing TDC's window would meet it too),
-    // else found by the bisection.
-    if let (ValveKind::Exhaust, Some(limit)) = (kind, evc_limit) {
-        if open + needed <= limit {
-            return place(0.0);
-        }
-        let shift = open + needed - limit;
-        if clear(shift) {
-            return place(shift);
-        }
-    }
-    if clear(0.0) {
-        return place(0.0);
-    }
-    place(bisect(0.0, extension, BDC_EDGE_BISECTIONS, clear).1)
-}
-
-/// Bisection steps of [`latest_clear_evc`]: 2^-32 of a cycle's half.
+/// Bisection steps of [`Placer::latest_clear_evc`]: 2^-32 of a cycle's half.
 const EVC_LIMIT_BISECTIONS: usize = 32;
 
-/// The latest EVC at which an exhaust event opened at `open` still clears the piston at `rpm`:
-/// between the requested `close`, which the base timing's check passed, and half a cycle
-/// later, where the valve is open across the whole TDC window. Later is only ever closer (the
-/// valve stays open further into the piston's approach), so a bisection finds it.
-fn latest_clear_evc(
-    cfg: &EngineConfig,
-    open: f64,
-    close: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-) -> f64 {
-    let clear = |c: f64| !check_event(cfg, open, c, rpm, timing.transition_s).interferes;
-    let latest = close + 0.5 * CYCLE_DEG;
-    if clear(latest) {
-        return latest;
-    }
-    bisect(close, latest, EVC_LIMIT_BISECTIONS, |c| !clear(c)).0
-}
-
-/// The placement by `rule` of an infeasible event of `needed` crank degrees requested as
-/// `open..close` (cylinder degrees).
-#[allow(clippy::too_many_arguments)]
-fn rule_placement(
-    cfg: &EngineConfig,
-    rule: Degrade,
-    kind: ValveKind,
-    open: f64,
-    close: f64,
-    needed: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-    evc_limit: Option<f64>,
-) -> (f64, f64) {
-    match (rule, kind) {
-        (Degrade::Centred, _) => {
-            let mid = 0.5 * (open + close);
-            (mid - 0.5 * needed, mid + 0.5 * needed)
-        }
-        (Degrade::HoldBdcEdge, kind) => {
-            bdc_edge_placement(cfg, kind, open, close, needed, rpm, timing, evc_limit)
-        }
-        (_, ValveKind::Intake) => (open, open + needed),
-        (_, ValveKind::Exhaust) => (close - needed, close),
-    }
-}
-
-/// The exhaust event requested as `open..close` (cylinder degrees) of a cylinder at `load`.
-///
-/// - Flown as requested when it is as long as its opening against the blowdown at its EVO asks
-///   and that blowdown is within [`ValveTiming::max_blowdown_n`].
-/// - Otherwise, if the requested EVO's blowdown is within the ceiling, placed by `rule` long
-///   enough for the blowdown at the *placed* EVO. An earlier EVO meets more gas and needs a
-///   longer event, which may move EVO earlier again, so the placement is made for a blowdown
-///   `f` (the rule's placement of the length `f` asks) and is long enough when its EVO meets no
-///   more than `f`: the least such `f` between the requested EVO's blowdown and the ceiling (a
-///   scan and a bisection). Where there is none, the event is [`Placement::BeyondCatch`].
-/// - A requested EVO beyond the ceiling (a high full-load pressure) is moved later, to where the
-///   expanding cylinder's blowdown has fallen to the ceiling, whatever the rule; EVC is kept,
-///   or moved later if the event would be too short, and the moved event must clear the piston.
-///   With no such EVO before BDC the event is [`Placement::BeyondCatch`].
-///
-/// Without `refine` the scan's first long-enough placement is returned as it is (longer than
-/// needed by up to a scan step's opening): enough to tell whether there is one. `evc_limit`
-/// holds [`latest_clear_evc`] of this request at this speed (where the rule is
-/// `hold_bdc_edge`, the only one that places by it), made the first time a placement
-/// needs it (it does not depend on the load, so the searches of one plan share it).
-#[allow(clippy::too_many_arguments)]
-fn exhaust_placement(
-    cfg: &EngineConfig,
-    rule: Degrade,
-    open: f64,
-    close: f64,
-    load: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-    dwell_s: f64,
-    refine: bool,
-    evc_limit: &OnceCell<Option<f64>>,
-) -> Placed {
-    let gas = |evo: f64| Blowdown::at_evo(cfg, load, evo).force_at_evo_n();
-    let needed = |f: f64| s_to_deg(timing.min_event_s(ValveKind::Exhaust, dwell_s, f), rpm);
-    let ceiling = timing.max_blowdown_n;
-    let requested_n = gas(open);
-    let min_s = timing.min_event_s(ValveKind::Exhaust, dwell_s, requested_n);
-    let placement = if requested_n > ceiling {
-        // The blowdown falls as the piston expands the gas towards BDC (cylinder degrees).
-        let bdc = 180.0;
-        if gas(bdc) > ceiling {
-            Placement::BeyondCatch
-        } else {
-            let evo = bisect(open, bdc, GAS_LIMIT_BISECTIONS, |e| gas(e) <= ceiling).1;
-            let evc = close.max(evo + needed(gas(evo)));
-            if evc > close && check_event(cfg, evo, evc, rpm, timing.transition_s).interferes {
-                Placement::BeyondCatch
-            } else {
-                Placement::Degraded(evo, evc)
-            }
-        }
-    } else if close - open >= needed(requested_n) {
-        Placement::AsRequested
-    } else {
-        // The rule's placement for the length `f` newtons ask, if its EVO meets no more than
-        // `f`: the event is then long enough for its own blowdown.
-        let evc_limit = *evc_limit.get_or_init(|| {
-            (rule == Degrade::HoldBdcEdge).then(|| latest_clear_evc(cfg, open, close, rpm, timing))
-        });
-        let long_enough = |f: f64| {
-            let (o, c) = rule_placement(
-                cfg,
-                rule,
-                ValveKind::Exhaust,
-                open,
-                close,
-                needed(f),
-                rpm,
-                timing,
-                evc_limit,
-            );
-            (gas(o) <= f).then_some((o, c))
-        };
-        // Too short for its own blowdown below the least such `f` (the least fixed point of
-        // the blowdown at the placed EVO, which rises with `f`); beyond it, not always long
-        // enough again, so the least is found by a scan and a bisection.
-        let step = (ceiling - requested_n) / BLOWDOWN_SCAN_STEPS as f64;
-        let mut found = long_enough(requested_n).map(|p| (requested_n, p));
-        let mut below = requested_n;
-        for k in 1..=BLOWDOWN_SCAN_STEPS {
-            if found.is_some() {
-                break;
-            }
-            let f = requested_n + step * k as f64;
-            match long_enough(f) {
-                Some(p) => found = Some((f, p)),
-                None => below = f,
-            }
-        }
-        match found {
-            None => Placement::BeyondCatch,
-            Some((least, mut placed)) => {
-                let steps = if refine { BLOWDOWN_BISECTIONS } else { 0 };
-                bisect(below, least, steps, |f| match long_enough(f) {
-                    Some(p) => {
-                        placed = p;
-                        true
-                    }
-                    None => false,
-                });
-                Placement::Degraded(placed.0, placed.1)
-            }
-        }
-    };
-    (placement, min_s, requested_n)
-}
-
-/// The intake event requested as `open..close` (cylinder degrees): as requested when it is as
-/// long as two transitions, the release delay and the dwell at `rpm`, else placed by `rule`.
-fn intake_placement(
-    cfg: &EngineConfig,
-    rule: Degrade,
-    open: f64,
-    close: f64,
-    rpm: f64,
-    timing: &ValveTiming,
-    dwell_s: f64,
-) -> Placed {
-    let min_s = timing.min_event_s(ValveKind::Intake, dwell_s, 0.0);
-    let placement = if deg_to_s(close - open, rpm) >= min_s {
-        Placement::AsRequested
-    } else {
-        let needed = s_to_deg(min_s, rpm);
-        let (o, c) = rule_placement(
-            cfg,
-            rule,
-            ValveKind::Intake,
-            open,
-            close,
-            needed,
-            rpm,
-            timing,
-            None,
-        );
-        Placement::Degraded(o, c)
-    };
-    (placement, min_s, 0.0)
-}
-
-/// Bisection steps of [`limited_load`]: the load is found to 2^-10.
+/// Bisection steps of [`Placer::limited_load`]: the load is found to 2^-10.
 const LOAD_LIMIT_BISECTIONS: usize = 10;
 
-/// The highest cylinder load, no more than `asked`, at which the exhaust event can be placed
-/// within the blowdown the valves land against at `rpm` (bisection: less load, less gas, a
-/// shorter event): `asked` itself where it can, or where not even load 0 can. `evc_limit` as
-/// in [`exhaust_placement`].
-fn limited_load(
-    cfg: &EngineConfig,
-    asked: f64,
+/// What every placement of one plan shares: the engine, the speed, the valve timing and the
+/// dwell, and the latest EVC that clears the piston at this speed ([`Placer::latest_clear_evc`]
+/// of the engine's exhaust request, where the rule is `hold_bdc_edge`, the only one that places
+/// by it), made the first time a placement needs it: it does not depend on the load, so the
+/// searches of one plan share it.
+struct Placer<'a> {
+    cfg: &'a EngineConfig,
     rpm: f64,
-    timing: &ValveTiming,
+    timing: &'a ValveTiming,
     dwell_s: f64,
-    evc_limit: &OnceCell<Option<f64>>,
-) -> f64 {
-    let rule = cfg.strategy.infeasible.rule(ValveKind::Exhaust);
-    let (evo, evc) = (cfg.timing.evo_deg, cfg.timing.evc_deg);
-    let placeable = |load: f64| {
-        exhaust_placement(
-            cfg, rule, evo, evc, load, rpm, timing, dwell_s, false, evc_limit,
-        )
-        .0 != Placement::BeyondCatch
-    };
-    if placeable(asked) || !placeable(0.0) {
-        return asked;
+    evc_limit: OnceCell<Option<f64>>,
+}
+
+impl Placer<'_> {
+    /// Whether the valve, open `open..close` (cylinder degrees), clears the piston.
+    fn clears(&self, open: f64, close: f64) -> bool {
+        !check_event(self.cfg, open, close, self.rpm, self.timing.transition_s).interferes
     }
-    bisect(0.0, asked, LOAD_LIMIT_BISECTIONS, |load| !placeable(load)).0
+
+    /// The `hold_bdc_edge` placement of an infeasible event of `needed` crank degrees requested
+    /// as `open..close` (cylinder degrees): the BDC edge kept (EVO of an exhaust, IVC of an
+    /// intake) and the event extended across the gas-exchange TDC, unless the valve would then
+    /// meet the piston; then moved towards the TDC-edge placement by the least angle that
+    /// clears it. At the far end the TDC edge is the requested one, which the base timing's
+    /// clearance check passed.
+    fn bdc_edge(&self, kind: ValveKind, open: f64, close: f64, needed: f64) -> (f64, f64) {
+        let extension = (needed - (close - open)).max(0.0);
+        // Shift 0: the BDC edge kept; shift = extension: the TDC edge kept.
+        let place = |shift: f64| match kind {
+            ValveKind::Exhaust => (open - shift, open - shift + needed),
+            ValveKind::Intake => (close + shift - needed, close + shift),
+        };
+        let clear = |shift: f64| {
+            let (o, c) = place(shift);
+            self.clears(o, c)
+        };
+        // An exhaust event meets the piston with its closing flank: with the latest EVC that
+        // clears it known ([`Placer::latest_clear_evc`]), the least shift is the one that
+        // closes there. Checked once (an opening flank moved into the firing TDC's window would
+        // meet it too), else found by the bisection.
+        if let (ValveKind::Exhaust, Some(limit)) = (kind, self.evc_limit.get().copied().flatten()) {
+            if open + needed <= limit {
+                return place(0.0);
+            }
+            let shift = open + needed - limit;
+            if clear(shift) {
+                return place(shift);
+            }
+        }
+        if clear(0.0) {
+            return place(0.0);
+        }
+        place(bisect(0.0, extension, BDC_EDGE_BISECTIONS, clear).1)
+    }
+
+    /// The latest EVC at which an exhaust event opened at `open` still clears the piston:
+    /// between the requested `close`, which the base timing's check passed, and half a cycle
+    /// later, where the valve is open across the whole TDC window. Later is only ever closer
+    /// (the valve stays open further into the piston's approach), so a bisection finds it.
+    fn latest_clear_evc(&self, open: f64, close: f64) -> f64 {
+        let latest = close + 0.5 * CYCLE_DEG;
+        if self.clears(open, latest) {
+            return latest;
+        }
+        bisect(close, latest, EVC_LIMIT_BISECTIONS, |c| {
+            !self.clears(open, c)
+        })
+        .0
+    }
+
+    /// The placement by `rule` of an infeasible event of `needed` crank degrees requested as
+    /// `open..close` (cylinder degrees).
+    fn by_rule(
+        &self,
+        rule: Degrade,
+        kind: ValveKind,
+        open: f64,
+        close: f64,
+        needed: f64,
+    ) -> (f64, f64) {
+        match (rule, kind) {
+            (Degrade::Centred, _) => {
+                let mid = 0.5 * (open + close);
+                (mid - 0.5 * needed, mid + 0.5 * needed)
+            }
+            (Degrade::HoldBdcEdge, kind) => self.bdc_edge(kind, open, close, needed),
+            (_, ValveKind::Intake) => (open, open + needed),
+            (_, ValveKind::Exhaust) => (close - needed, close),
+        }
+    }
+
+    /// The exhaust event requested as `open..close` (cylinder degrees) of a cylinder at `load`.
+    ///
+    /// - Flown as requested when it is as long as its opening against the blowdown at its EVO
+    ///   asks and that blowdown is within [`ValveTiming::max_blowdown_n`].
+    /// - Otherwise, if the requested EVO's blowdown is within the ceiling, placed by `rule` long
+    ///   enough for the blowdown at the *placed* EVO. An earlier EVO meets more gas and needs a
+    ///   longer event, which may move EVO earlier again, so the placement is made for a
+    ///   blowdown `f` (the rule's placement of the length `f` asks) and is long enough when its
+    ///   EVO meets no more than `f`: the least such `f` between the requested EVO's blowdown
+    ///   and the ceiling (a scan and a bisection). Where there is none, the event is
+    ///   [`Placement::BeyondCatch`].
+    /// - A requested EVO beyond the ceiling (a high full-load pressure) is moved later, to where
+    ///   the expanding cylinder's blowdown has fallen to the ceiling, whatever the rule; EVC is
+    ///   kept, or moved later if the event would be too short, and the moved event must clear
+    ///   the piston. With no such EVO before BDC the event is [`Placement::BeyondCatch`].
+    ///
+    /// Without `refine` the scan's first long-enough placement is returned as it is (longer
+    /// than needed by up to a scan step's opening): enough to tell whether there is one.
+    fn exhaust(&self, rule: Degrade, open: f64, close: f64, load: f64, refine: bool) -> Placed {
+        let (cfg, rpm, timing) = (self.cfg, self.rpm, self.timing);
+        let gas = |evo: f64| Blowdown::at_evo(cfg, load, evo).force_at_evo_n();
+        let needed =
+            |f: f64| s_to_deg(timing.min_event_s(ValveKind::Exhaust, self.dwell_s, f), rpm);
+        let ceiling = timing.max_blowdown_n;
+        let requested_n = gas(open);
+        let min_s = timing.min_event_s(ValveKind::Exhaust, self.dwell_s, requested_n);
+        let placement = if requested_n > ceiling {
+            // The blowdown falls as the piston expands the gas towards BDC (cylinder degrees).
+            let bdc = 180.0;
+            if gas(bdc) > ceiling {
+                Placement::BeyondCatch
+            } else {
+                let evo = bisect(open, bdc, GAS_LIMIT_BISECTIONS, |e| gas(e) <= ceiling).1;
+                let evc = close.max(evo + needed(gas(evo)));
+                if evc > close && !self.clears(evo, evc) {
+                    Placement::BeyondCatch
+                } else {
+                    Placement::Degraded(evo, evc)
+                }
+            }
+        } else if close - open >= needed(requested_n) {
+            Placement::AsRequested
+        } else {
+            // The rule's placement for the length `f` newtons ask, if its EVO meets no more
+            // than `f`: the event is then long enough for its own blowdown.
+            self.evc_limit.get_or_init(|| {
+                (rule == Degrade::HoldBdcEdge).then(|| self.latest_clear_evc(open, close))
+            });
+            let long_enough = |f: f64| {
+                let (o, c) = self.by_rule(rule, ValveKind::Exhaust, open, close, needed(f));
+                (gas(o) <= f).then_some((o, c))
+            };
+            // Too short for its own blowdown below the least such `f` (the least fixed point of
+            // the blowdown at the placed EVO, which rises with `f`); beyond it, not always long
+            // enough again, so the least is found by a scan and a bisection.
+            let step = (ceiling - requested_n) / BLOWDOWN_SCAN_STEPS as f64;
+            let mut found = long_enough(requested_n).map(|p| (requested_n, p));
+            let mut below = requested_n;
+            for k in 1..=BLOWDOWN_SCAN_STEPS {
+                if found.is_some() {
+                    break;
+                }
+                let f = requested_n + step * k as f64;
+                match long_enough(f) {
+                    Some(p) => found = Some((f, p)),
+                    None => below = f,
+                }
+            }
+            match found {
+                None => Placement::BeyondCatch,
+                Some((least, mut placed)) => {
+                    let steps = if refine { BLOWDOWN_BISECTIONS } else { 0 };
+                    bisect(below, least, steps, |f| match long_enough(f) {
+                        Some(p) => {
+                            placed = p;
+                            true
+                        }
+                        None => false,
+                    });
+                    Placement::Degraded(placed.0, placed.1)
+                }
+            }
+        };
+        (placement, min_s, requested_n)
+    }
+
+    /// The intake event requested as `open..close` (cylinder degrees): as requested when it is
+    /// as long as two transitions, the release delay and the dwell at the speed, else placed by
+    /// `rule`.
+    fn intake(&self, rule: Degrade, open: f64, close: f64) -> Placed {
+        let min_s = self
+            .timing
+            .min_event_s(ValveKind::Intake, self.dwell_s, 0.0);
+        let placement = if deg_to_s(close - open, self.rpm) >= min_s {
+            Placement::AsRequested
+        } else {
+            let needed = s_to_deg(min_s, self.rpm);
+            let (o, c) = self.by_rule(rule, ValveKind::Intake, open, close, needed);
+            Placement::Degraded(o, c)
+        };
+        (placement, min_s, 0.0)
+    }
+
+    /// The highest cylinder load, no more than `asked`, at which the engine's exhaust event can
+    /// be placed within the blowdown the valves land against (bisection: less load, less gas, a
+    /// shorter event): `asked` itself where it can, or where not even load 0 can.
+    fn limited_load(&self, asked: f64) -> f64 {
+        let rule = self.cfg.strategy.infeasible.rule(ValveKind::Exhaust);
+        let (evo, evc) = (self.cfg.timing.evo_deg, self.cfg.timing.evc_deg);
+        let placeable =
+            |load: f64| self.exhaust(rule, evo, evc, load, false).0 != Placement::BeyondCatch;
+        if placeable(asked) || !placeable(0.0) {
+            return asked;
+        }
+        bisect(0.0, asked, LOAD_LIMIT_BISECTIONS, |load| !placeable(load)).0
+    }
 }
 
 /// Speed above which an event of `duration_deg` crank degrees is shorter than `min_event_s` [rpm].
@@ -1007,11 +959,17 @@ impl Scheduler {
 
         let mut skipped = vec![false; n];
         // The placements and load limits made before, at this speed (an exhaust placement
-        // searches the blowdown and the clearance: hundreds of checks), and the latest clear
-        // EVC at this speed, made once in this plan if a placement needs it.
+        // searches the blowdown and the clearance: hundreds of checks), and what this plan's
+        // placements share.
         let mut memo = self.memo();
         let rpm_bits = op.rpm.to_bits();
-        let evc_limit = OnceCell::new();
+        let placer = Placer {
+            cfg,
+            rpm: op.rpm,
+            timing: &timing,
+            dwell_s,
+            evc_limit: OnceCell::new(),
+        };
         let mut commands = Vec::with_capacity(ids.len());
         let mut diagnostics = Vec::new();
         for c in 0..n {
@@ -1023,9 +981,9 @@ impl Scheduler {
             let tdc_deg = CYCLE_DEG * cycle as f64 + phase;
             let asked = cylinder_load[c];
             let load = match cfg.strategy.beyond_catch {
-                BeyondCatchRule::LimitLoad => memo.limit((rpm_bits, asked.to_bits()), || {
-                    limited_load(cfg, asked, op.rpm, &timing, dwell_s, &evc_limit)
-                }),
+                BeyondCatchRule::LimitLoad => {
+                    memo.limit((rpm_bits, asked.to_bits()), || placer.limited_load(asked))
+                }
                 BeyondCatchRule::Skip => asked,
             };
             if load < asked {
@@ -1061,13 +1019,8 @@ impl Scheduler {
                 let key = (r.kind, r.open.to_bits(), r.close.to_bits(), load.to_bits());
                 let (placement, min_s, blowdown_n) =
                     memo.placement((rpm_bits, key), || match r.kind {
-                        ValveKind::Exhaust => exhaust_placement(
-                            cfg, rule, r.open, r.close, load, op.rpm, &timing, dwell_s, true,
-                            &evc_limit,
-                        ),
-                        ValveKind::Intake => {
-                            intake_placement(cfg, rule, r.open, r.close, op.rpm, &timing, dwell_s)
-                        }
+                        ValveKind::Exhaust => placer.exhaust(rule, r.open, r.close, load, true),
+                        ValveKind::Intake => placer.intake(rule, r.open, r.close),
                     });
                 let (open, close, action) = match placement {
                     Placement::Degraded(o, c) => (o, c, EventAction::Degraded),
