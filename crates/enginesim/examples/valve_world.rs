@@ -23,6 +23,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &plain_world(&Scenario::paper(), seed),
         id.kind,
         gas.as_ref(),
+        &config.valve_timing(),
     );
     print!("{}", world.to_toml_string());
     Ok(())

@@ -19,8 +19,8 @@
 //! Pure computation: no I/O, no clock. Progress, if wanted, goes through a callback.
 
 use camless_engine::{
-    Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError, ScheduleError,
-    Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, CYCLE_DEG,
+    Blowdown, Crank, CyclePlan, Diagnostics, EngineConfig, OperatingPoint, ProfileError,
+    ScheduleError, Scheduler, SpeedProfile, ValveCommand, ValveCounts, ValveKind, CYCLE_DEG,
 };
 use camless_physics::Seat;
 use camless_testbench::{
@@ -466,13 +466,23 @@ pub fn simulate_speed(
     // parallel (the exhaust valves' plan for the blowdown takes longest); each valve process
     // of the multi-process service makes the same design from the same inputs.
     let base = plain_world(scenario, op.seed);
+    let timing = config.valve_timing();
+    // A world is a function of the valve's kind and its event's gas: each built once, when it
+    // first comes (a run of many cycles repeats a few), and an equal world built from other
+    // inputs shared too.
     let mut worlds: Vec<Scenario> = Vec::new();
-    let mut world_index = |world: Scenario| match worlds.iter().position(|w| *w == world) {
-        Some(w) => w,
-        None => {
+    let mut built: Vec<((ValveKind, Option<Blowdown>), usize)> = Vec::new();
+    let mut world_index = |kind: ValveKind, gas: Option<Blowdown>| {
+        if let Some(&(_, w)) = built.iter().find(|(k, _)| *k == (kind, gas)) {
+            return w;
+        }
+        let world = valve_world(&base, kind, gas.as_ref(), &timing);
+        let w = worlds.iter().position(|x| *x == world).unwrap_or_else(|| {
             worlds.push(world);
             worlds.len() - 1
-        }
+        });
+        built.push(((kind, gas), w));
+        w
     };
     // Per valve: the world it starts in (its first event's), and each event's world and gas
     // force at EVO [N].
@@ -482,12 +492,12 @@ pub fn simulate_speed(
         let gas = |c: &ValveCommand| c.gas.filter(|_| id.kind == ValveKind::Exhaust);
         for c in &commands[k] {
             let g = gas(c);
-            let w = world_index(valve_world(&base, id.kind, g.as_ref()));
+            let w = world_index(id.kind, g);
             event_worlds[k].push((w, g.map_or(0.0, |g| g.force_at_evo_n())));
         }
         start_world[k] = match event_worlds[k].first() {
             Some(&(w, _)) => w,
-            None => world_index(valve_world(&base, id.kind, None)),
+            None => world_index(id.kind, None),
         };
     }
     let designed: Vec<_> = worlds

@@ -108,12 +108,17 @@ pub fn first_planned_gas(
 /// The world of one valve: `plain` (from [`plain_world`]), and for an exhaust valve the
 /// blowdown it opens against, handed both to the plant (as a lift profile) and to the
 /// controller, which plans its catching flux for it (with fewer points and
-/// [`BLOWDOWN_PLAN_MARGIN`]).
-pub fn valve_world(plain: &Scenario, kind: ValveKind, gas: Option<&Blowdown>) -> Scenario {
+/// [`BLOWDOWN_PLAN_MARGIN`]) over the lift the scheduler's `timing` assumes.
+pub fn valve_world(
+    plain: &Scenario,
+    kind: ValveKind,
+    gas: Option<&Blowdown>,
+    timing: &ValveTiming,
+) -> Scenario {
     let mut world = plain.clone();
     if let (ValveKind::Exhaust, Some(blowdown)) = (kind, gas) {
         let full_lift_m = 2.0 * plain.model.mechanical.half_travel_m;
-        let transition_s = ValveTiming::default().transition_s;
+        let transition_s = timing.transition_s;
         let profile = |points, scale: f64| GasForce {
             blowdown: None,
             force_n: None,

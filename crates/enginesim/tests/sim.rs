@@ -335,6 +335,7 @@ fn an_exhaust_opening_told_too_little_blowdown_is_still_pulled_in() {
         &plain_world(&Scenario::paper(), 1),
         ValveKind::Exhaust,
         Some(&gas),
+        &EngineConfig::default().valve_timing(),
     );
     let told = world.model_gas.profile.as_mut().expect("a profile");
     for point in told.iter_mut() {

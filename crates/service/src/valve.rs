@@ -189,7 +189,13 @@ pub fn run_valve<T: Transport>(
     // a different gas force than expected means a second design (the same design from the same
     // world either way, so the transitions do not depend on the guess).
     let plain = plain_world(&spec.scenario, spec.op.seed);
-    let expected_world = valve_world(&plain, engine_vid.kind, expected_gas(spec, index)?.as_ref());
+    let timing = spec.engine.valve_timing();
+    let expected_world = valve_world(
+        &plain,
+        engine_vid.kind,
+        expected_gas(spec, index)?.as_ref(),
+        &timing,
+    );
     let designs = DesignCache::new();
     let (expected_bench, _) = valve_bench(&expected_world, &plain, spec.controller, &designs)?;
     st.heartbeat(&mut ports, options, true);
@@ -207,7 +213,7 @@ pub fn run_valve<T: Transport>(
         }
     }
 
-    let world = valve_world(&plain, engine_vid.kind, st.gas.as_ref());
+    let world = valve_world(&plain, engine_vid.kind, st.gas.as_ref(), &timing);
     let redesigned;
     let bench = if world == expected_world {
         &expected_bench
