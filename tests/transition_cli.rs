@@ -437,7 +437,7 @@ fn learn_over_many_plants_reports_each_cycle_over_the_runs() {
         "--plot",
         plot.to_str().unwrap(),
     ]);
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let v = json(&out);
     assert_eq!(v["controller"], "lq-learn");
     assert_eq!(v["runs"], 6);
     let cycles = v["cycles"].as_array().unwrap();

@@ -3,7 +3,8 @@
 
 use camless_engine::clearance::reach_window_deg;
 use camless_engine::{
-    check_event, piston_drop_mm, EngineConfig, EventLift, OperatingPoint, Scheduler, ValveTiming,
+    check_event, piston_drop_mm, CyclePlan, EngineConfig, EventLift, OperatingPoint, Scheduler,
+    ValveTiming,
 };
 
 const T: f64 = 3.6e-3;
@@ -133,22 +134,40 @@ fn the_scheduler_reports_a_bad_base_timing() {
     assert!(plan.commands.iter().all(|x| !x.clearance.interferes));
 }
 
+/// Plans one cycle of each shipped engine, with `timing`, at every `rpm_step` of its speed
+/// range and each of `loads`, handing every plan to `each`; the scheduler of each engine after.
+fn plan_every_shipped_engine(
+    timing: ValveTiming,
+    rpm_step: f64,
+    loads: &[f64],
+    mut each: impl FnMut(&str, f64, f64, &CyclePlan),
+) -> Vec<(&'static str, Scheduler)> {
+    ["i4.toml", "i6.toml", "v8.toml"]
+        .into_iter()
+        .map(|file| {
+            let c = deploy(file);
+            let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);
+            let mut s = Scheduler::new(c, timing).unwrap();
+            let mut rpm = lo;
+            while rpm <= hi {
+                for &load in loads {
+                    let plan = s.plan_cycle(0, OperatingPoint { rpm, load }).unwrap();
+                    each(file, rpm, load, &plan);
+                }
+                rpm += rpm_step;
+            }
+            (file, s)
+        })
+        .collect()
+}
+
 #[test]
 fn default_scheduling_of_every_shipped_engine_never_flags_or_skips() {
     // The placement rules' geometry, with a 5.5 ms exhaust opening whatever the blowdown and
     // no blowdown ceiling: every infeasible event is degraded, none meets the piston.
     let geometry = ValveTiming::default().with_fixed_exhaust_opening(5.5e-3);
-    for file in ["i4.toml", "i6.toml", "v8.toml"] {
-        let c = deploy(file);
-        let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);
-        let mut s = Scheduler::new(c, geometry).unwrap();
-        let mut rpm = lo;
-        while rpm <= hi {
-            for load in [0.0, 0.1, 0.2, 0.3, 0.6, 1.0] {
-                s.plan_cycle(0, OperatingPoint { rpm, load }).unwrap();
-            }
-            rpm += 100.0;
-        }
+    let loads = [0.0, 0.1, 0.2, 0.3, 0.6, 1.0];
+    for (file, s) in plan_every_shipped_engine(geometry, 100.0, &loads, |_, _, _, _| {}) {
         let t = s.diagnostics().total;
         assert_eq!(
             (t.clearance, t.skipped),
@@ -166,27 +185,20 @@ fn blowdown_aware_scheduling_of_every_shipped_engine_never_flags() {
     // ceiling) the scheduler limits loads and skips cylinders at high speed, but what it
     // places never meets the piston, and never opens against more than the ceiling.
     let timing = ValveTiming::default();
-    for file in ["i4.toml", "i6.toml", "v8.toml"] {
-        let c = deploy(file);
-        let (lo, hi) = (c.speed.min_rpm, c.speed.max_rpm);
-        let mut s = Scheduler::new(c, timing).unwrap();
-        let mut rpm = lo;
-        while rpm <= hi {
-            for load in [0.0, 0.3, 0.6, 1.0] {
-                let plan = s.plan_cycle(0, OperatingPoint { rpm, load }).unwrap();
-                for cmd in &plan.commands {
-                    if let Some(gas) = cmd.gas {
-                        assert!(
-                            gas.force_at_evo_n() <= timing.max_blowdown_n + 1e-6,
-                            "{file} {rpm} rpm load {load} {}: {} N",
-                            cmd.valve,
-                            gas.force_at_evo_n()
-                        );
-                    }
-                }
+    let loads = [0.0, 0.3, 0.6, 1.0];
+    let planned = plan_every_shipped_engine(timing, 500.0, &loads, |file, rpm, load, plan| {
+        for cmd in &plan.commands {
+            if let Some(gas) = cmd.gas {
+                assert!(
+                    gas.force_at_evo_n() <= timing.max_blowdown_n + 1e-6,
+                    "{file} {rpm} rpm load {load} {}: {} N",
+                    cmd.valve,
+                    gas.force_at_evo_n()
+                );
             }
-            rpm += 500.0;
         }
+    });
+    for (file, s) in planned {
         let t = s.diagnostics().total;
         assert_eq!(t.clearance, 0, "{file}: {}", s.diagnostics());
         assert!(

@@ -11,20 +11,32 @@ fn run(rpm: f64, load: f64, cycles: u64) -> SimReport {
 }
 
 fn run_seeded(rpm: f64, load: f64, cycles: u64, seed: u64) -> SimReport {
-    let config = EngineConfig::default();
-    let scenario = Scenario::paper();
-    simulate(
-        &config,
-        &scenario,
+    sim_i4(
+        &Scenario::paper(),
         ControllerChoice::Lq,
-        SimOptions {
-            rpm,
-            load,
-            cycles,
-            seed,
-        },
+        rpm,
+        load,
+        cycles,
+        seed,
     )
-    .expect("simulation")
+}
+
+/// The built-in I4 in `scenario`, flown by `controller`.
+fn sim_i4(
+    scenario: &Scenario,
+    controller: ControllerChoice,
+    rpm: f64,
+    load: f64,
+    cycles: u64,
+    seed: u64,
+) -> SimReport {
+    let op = SimOptions {
+        rpm,
+        load,
+        cycles,
+        seed,
+    };
+    simulate(&EngineConfig::default(), scenario, controller, op).expect("simulation")
 }
 
 fn json_with_threads(threads: usize) -> String {
@@ -274,21 +286,10 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
     // asked (docs/sim.md); its bound, and the timing bound of 0.5 degrees, only catch a
     // regression (0.219 m/s and 0.261 degrees today; 0.242 m/s with `lq`'s closings at
-    // 0.2 m/s, 0.254 m/s before the engine valves'
-    // softer capture and floor and their self-sensing, 0.283 m/s before the exhaust openings'
-    // balance cap, 0.328 and 0.624 degrees timed at the seat).
-    let report = simulate(
-        &EngineConfig::default(),
-        &Scenario::paper(),
-        ControllerChoice::Lq,
-        SimOptions {
-            rpm: 1500.0,
-            load: 0.6,
-            cycles: 200,
-            seed: 1,
-        },
-    )
-    .expect("simulation");
+    // 0.2 m/s, 0.254 m/s before the engine valves' softer capture and floor and their
+    // self-sensing, 0.283 m/s before the exhaust openings' balance cap, 0.328 and 0.624
+    // degrees timed at the seat).
+    let report = run_seeded(1500.0, 0.6, 200, 1);
     let t = &report.total;
     assert_eq!(t.transitions, 6400, "{t:?}");
     assert_eq!(t.landed, t.transitions, "{t:?}");
@@ -521,19 +522,8 @@ fn on_a_160_v_rail_the_valves_plan_for_the_supply_they_measure() {
     // exhaust openings, planned for volts the rail does not have, fail (seed 1: 7 in 100
     // cycles, docs/sim.md).
     let at = |toml: &str| {
-        simulate(
-            &EngineConfig::default(),
-            &Scenario::from_toml_str(toml).expect("scenario"),
-            ControllerChoice::Lq,
-            SimOptions {
-                rpm: 1500.0,
-                load: 0.6,
-                cycles: 30,
-                seed: 1,
-            },
-        )
-        .expect("simulation")
-        .total
+        let scenario = Scenario::from_toml_str(toml).expect("scenario");
+        sim_i4(&scenario, ControllerChoice::Lq, 1500.0, 0.6, 30, 1).total
     };
     let measured = at("supply_v = 160.0");
     assert_eq!(measured.failures, 0, "{measured:?}");
@@ -548,18 +538,14 @@ fn a_learning_valve_learns_slowly_enough_for_its_edges_to_follow() {
     // a flight moves its closing edge, which the running estimates follow a cycle late. At the
     // engine's learning gain (ENGINE_LEARNING_GAIN, 0.3) the timing error p99 is 1.49 degrees;
     // at the bench's 0.6 it was 2.08, against 1.29 for lq.
-    let report = simulate(
-        &EngineConfig::default(),
+    let report = sim_i4(
         &Scenario::paper(),
         ControllerChoice::LqLearn,
-        SimOptions {
-            rpm: 3000.0,
-            load: 0.6,
-            cycles: 100,
-            seed: 1,
-        },
-    )
-    .expect("simulation");
+        3000.0,
+        0.6,
+        100,
+        1,
+    );
     let t = &report.total;
     assert_eq!(t.failures, 0, "{t:?}");
     let p99 = t.timing_error_p99_deg.expect("timing");
