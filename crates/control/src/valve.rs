@@ -144,9 +144,10 @@ impl Default for LqSettings {
 /// plain LQ's: 0.2). Over 1000 runs of the paper scenario (`camless valve transition
 /// --controller lq-learn --runs 1000 --seed S`, S = 1, 2, 3) this and
 /// [`LEARNING_NEAR_VELOCITY_MPS`] land at 0.147-0.150 m/s (p99 0.232-0.238) in 3.83-3.84 ms
-/// and fail none (p99 0.242-0.245 before [`LEARNING_PACE_SPRING_SHARE`]); with the plain LQ's plan and weight (commit 8db1cdc) 0.179-0.182 m/s (p99
-/// 0.273-0.278) in the same time, one run late on seed 1. In the engine it plans the closings,
-/// its openings take the engine's plan (`engine_controller_config` in camless-enginesim).
+/// and fail none (p99 0.242-0.245 before [`LEARNING_PACE_SPRING_SHARE`]); with the plain
+/// LQ's plan and weight (commit 8db1cdc) 0.179-0.182 m/s (p99 0.273-0.278) in the same time,
+/// one run late on seed 1. An engine valve plans both directions with the engine's contact
+/// velocities instead (`engine_controller_config` in camless-enginesim).
 pub const LEARNING_PLAN_CONTACT_MPS: f64 = 0.1;
 
 /// The learning controller's near-stage speed weight, the largest acceptable speed error [m/s]

@@ -198,9 +198,10 @@ pub const ENGINE_SELF_SENSING_GAP_M: f64 = 0.5e-3;
 /// The controller configuration of an engine valve: `controller`'s, its openings planned at
 /// [`ENGINE_OPENING_PLAN_CONTACT_MPS`] and its closings at [`ENGINE_CLOSING_PLAN_CONTACT_MPS`],
 /// the softer capture and floor of transitions without gas, self-sensing near the seat, and
-/// the learning gain [`ENGINE_LEARNING_GAIN`] (an LQ controller; open loop unchanged). What these bought (docs/sim.md, 2026-12-24): the
-/// I4 at 1500 rpm, load 0.6, 200 cycles, seeds 1-5, from 0.241-0.278 to 0.202-0.235 m/s with
-/// `lq` and to 0.144-0.161 with `lq-learn` (0.177 seed 1 before), no transition failing.
+/// the learning gain [`ENGINE_LEARNING_GAIN`] (an LQ controller; open loop unchanged). What
+/// these bought (docs/sim.md, 2026-12-24): the I4 at 1500 rpm, load 0.6, 200 cycles, seeds
+/// 1-5, from 0.241-0.278 to 0.202-0.235 m/s with `lq` and to 0.137-0.153 with `lq-learn`
+/// (0.177 on seed 1 before), no transition failing.
 pub fn engine_controller_config(controller: ControllerChoice) -> ControllerConfig {
     let mut config = controller.config();
     if let ControllerKind::Lq(settings) = &mut config.kind {
