@@ -17,13 +17,13 @@ use camless_bus::{
 };
 use camless_enginesim::SimOptions;
 use camless_service::{
-    run_scheduler, run_valve, Clock, RunSpec, SchedulerOptions, ServiceReport, ValveOptions,
-    ValveStatus,
+    read_memory, run_scheduler, run_valve, Clock, RunSpec, SchedulerOptions, ServiceReport,
+    ValveOptions, ValveStatus,
 };
 use camless_testbench::{ControllerChoice, OpenLoopCatch};
 use clap::{Args, ValueEnum};
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -276,12 +276,23 @@ pub struct ValveControllerArgs {
     /// The process replaces one that died: the armature is found in the neutral position.
     #[arg(long)]
     restarted: bool,
+    /// The valve's memory (TOML: its running timing estimates against its plans and the
+    /// learning controller's table): loaded at the start if the file exists, written every
+    /// 10 events and at the end, so a restarted process goes on from what it had learned.
+    #[arg(long, value_name = "FILE")]
+    memory: Option<PathBuf>,
     #[command(flatten)]
     run: RunArgs,
 }
 
 #[derive(Args, Debug)]
 pub struct UpArgs {
+    /// Where each valve process keeps its memory (`DIR/<valve>.toml`, see `valve-controller
+    /// --memory`): given, what the valves learned carries over to the next run started with
+    /// it. Default: a directory of this run's own, removed at its end, so that a valve
+    /// process restarted after a crash still goes on from what it had learned.
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
     #[command(flatten)]
     run: RunArgs,
     #[command(flatten)]
@@ -370,6 +381,7 @@ pub fn valve_controller(source: &ParamSource, args: &ValveControllerArgs) -> any
         trace: args.run.trace,
         on_ready: (args.run.clock == ClockArg::Real && args.run.wait == WaitArg::Waitset)
             .then_some(crate::stall::run_at_realtime_priority as fn()),
+        memory: args.memory.clone(),
         ..ValveOptions::default()
     };
     let summary = run_valve(&transport, &spec, index, &options).with_context(|| name.clone())?;
@@ -440,6 +452,31 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         }
     }
     let ids = spec.valve_ids()?;
+    let state = StateDir::new(args.state_dir.as_deref(), &bus.prefix)?;
+    eprintln!(
+        "camless up: valve memories in {}{}",
+        state.path.display(),
+        if state.temporary {
+            " (the run's own, removed at its end)"
+        } else {
+            ""
+        }
+    );
+    // A memory the valves would refuse fails here once, not in a restart loop of each.
+    for id in &ids {
+        let path = state.path.join(format!("{}.toml", id.as_str()));
+        if path.exists() {
+            read_memory(&path)
+                .and_then(|m| {
+                    m.check(id.as_str(), spec.op.seed, spec.controller.name())
+                        .map_err(|e| camless_service::ServiceError::Memory {
+                            path: path.display().to_string(),
+                            message: e.to_string(),
+                        })
+                })
+                .context("--state-dir")?;
+        }
+    }
     let stale = cleanup_stale(&bus.prefix).context("cleaning stale bus resources")?;
     if stale.removed + stale.failed > 0 {
         eprintln!(
@@ -478,6 +515,8 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         c.arg("valve-controller")
             .arg("--valve")
             .arg(name)
+            .arg("--memory")
+            .arg(state.path.join(format!("{name}.toml")))
             .args(&common)
             .stdout(Stdio::null());
         if restarted {
@@ -627,6 +666,41 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
         anyhow::bail!("the scheduler failed ({scheduler_status})");
     }
     Ok(())
+}
+
+/// Where a run's valve processes keep their memories: the directory asked for, or one of the
+/// run's own under the system's temporary directory, removed when the launcher ends.
+struct StateDir {
+    path: PathBuf,
+    temporary: bool,
+}
+
+impl StateDir {
+    fn new(asked: Option<&Path>, prefix: &str) -> anyhow::Result<Self> {
+        let (path, temporary) = match asked {
+            Some(dir) => (dir.to_path_buf(), false),
+            None => (
+                std::env::temp_dir().join(format!("camless-up-{prefix}-{}", std::process::id())),
+                true,
+            ),
+        };
+        std::fs::create_dir_all(&path)
+            .with_context(|| format!("--state-dir: creating {}", path.display()))?;
+        Ok(Self { path, temporary })
+    }
+}
+
+impl Drop for StateDir {
+    fn drop(&mut self) {
+        if self.temporary {
+            if let Err(e) = std::fs::remove_dir_all(&self.path) {
+                eprintln!(
+                    "camless up: could not remove the run's state directory {}: {e}",
+                    self.path.display()
+                );
+            }
+        }
+    }
 }
 
 fn spawn(cmd: &mut Command) -> std::io::Result<Child> {

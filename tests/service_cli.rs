@@ -8,7 +8,7 @@ use common::*;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// A bus prefix no other test or run uses.
@@ -237,30 +237,7 @@ fn scheduler_pid(launcher: u32) -> Option<i32> {
 #[test]
 fn a_killed_valve_process_is_restarted_and_its_missing_events_are_reported() {
     let p = prefix("kill");
-    let (mut child, rx) = spawn_up(&[
-        "--clock",
-        "virtual",
-        "--cycles",
-        "600",
-        "--prefix",
-        &p,
-        "--ack-timeout-ms",
-        "1000",
-        "--json",
-    ]);
-    let launcher = child.id();
-    // Under way, then one valve process killed outright.
-    let mut log = until_ready(&rx);
-    std::thread::sleep(Duration::from_secs(1));
-    let victim = valve_pid(launcher, "c2.ex1").expect("the valve process of c2.ex1");
-    assert!(
-        child.try_wait().unwrap().is_none(),
-        "the run ended before the kill"
-    );
-    kill_hard(victim);
-    let output = child.wait_with_output().unwrap();
-    log.extend(rest(&rx));
-    let log = log.join("\n");
+    let (output, log) = kill_valve_under_way(&p, "c2.ex1", &[]);
     assert!(output.status.success(), "{log}");
     assert!(log.contains("c2.ex1") && log.contains("died"), "{log}");
     assert!(log.contains("restarted"), "{log}");
@@ -280,6 +257,141 @@ fn a_killed_valve_process_is_restarted_and_its_missing_events_are_reported() {
     }
     assert_eq!(report["lost_messages"], 0, "{report}");
     assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+/// The learned flights (both directions) in a valve memory file.
+fn learned_flights(path: &Path) -> u64 {
+    let text = std::fs::read_to_string(path).unwrap();
+    let memory: toml::Value = toml::from_str(&text).unwrap();
+    ["towards_upper", "towards_lower"]
+        .iter()
+        .map(|d| memory["learned"][d]["cycles"].as_integer().unwrap() as u64)
+        .sum()
+}
+
+#[test]
+fn a_restarted_valve_process_goes_on_from_its_memory() {
+    // Issue 3: the learned table survives a process restart. The learning controller's valve
+    // c2.in1 is killed under way; the process started in its place loads the memory its
+    // predecessor wrote (every 10 events) and learns on from it.
+    let p = prefix("memory");
+    let state = tempfile::tempdir().unwrap();
+    let dir = state.path().to_str().unwrap();
+    let (output, log) = kill_valve_under_way(
+        &p,
+        "c2.in1",
+        &["--controller", "lq-learn", "--state-dir", dir],
+    );
+    assert!(output.status.success(), "{log}");
+    let loaded = log
+        .lines()
+        .find(|l| l.starts_with("valve c2.in1: goes on from its memory"))
+        .unwrap_or_else(|| panic!("the restarted valve did not load its memory: {log}"));
+    let before: u64 = loaded
+        .split('(')
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{loaded}"));
+    assert!(before >= 20, "{loaded}");
+    // Only the killed valve was restarted, so only it loaded a memory; every valve wrote one
+    // at the end, the restarted one learned on from what it loaded.
+    assert_eq!(log.matches("goes on from its memory").count(), 1, "{log}");
+    for v in ["c1.in1", "c2.in1", "c4.ex2"] {
+        let flights = learned_flights(&state.path().join(format!("{v}.toml")));
+        assert!(flights > 2 * 300, "{v}: {flights} learned flights");
+    }
+    assert!(learned_flights(&state.path().join("c2.in1.toml")) > before);
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn a_memory_of_another_controller_is_refused_before_anything_starts() {
+    let p = prefix("memref");
+    let state = tempfile::tempdir().unwrap();
+    let dir = state.path().to_str().unwrap();
+    let run = |controller: &str| {
+        camless(&[
+            "up",
+            "--clock",
+            "virtual",
+            "--cycles",
+            "2",
+            "--controller",
+            controller,
+            "--state-dir",
+            dir,
+            "--prefix",
+            &p,
+        ])
+    };
+    let first = run("lq-learn");
+    assert!(first.status.success(), "{}", stderr(&first));
+    assert!(state.path().join("c3.ex1.toml").exists());
+    let second = run("lq");
+    assert_eq!(second.status.code(), Some(1), "{}", stderr(&second));
+    let err = stderr(&second);
+    assert!(
+        err.contains("c1.in1.toml") && err.contains("learned by controller lq-learn"),
+        "{err}"
+    );
+    assert!(!err.contains("pid"), "processes were started: {err}");
+    // A file that is not a memory names its path and what is wrong with it.
+    let bad = state.path().join("c1.in1.toml");
+    std::fs::write(&bad, "version = 1\nvalve = 3\n").unwrap();
+    let third = run("lq-learn");
+    assert_eq!(third.status.code(), Some(1));
+    let err = stderr(&third);
+    assert!(
+        err.contains("c1.in1.toml") && err.contains("valve"),
+        "{err}"
+    );
+    assert!(leftovers(&p).is_empty(), "{:?}", leftovers(&p));
+}
+
+#[test]
+fn a_run_without_a_state_dir_removes_its_own() {
+    let p = prefix("memtmp");
+    let out = camless(&["up", "--clock", "virtual", "--cycles", "2", "--prefix", &p]);
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    let dir = err
+        .lines()
+        .find_map(|l| l.strip_prefix("camless up: valve memories in "))
+        .and_then(|l| l.strip_suffix(" (the run's own, removed at its end)"))
+        .unwrap_or_else(|| panic!("no state directory announced: {err}"));
+    assert!(dir.contains(&p), "{dir}");
+    assert!(!Path::new(dir).exists(), "{dir} was left behind");
+}
+
+/// A virtual-time run of 600 cycles on bus `prefix` (JSON report, `extra` flags) whose valve
+/// process of `valve` is killed outright once the run is under way: its output and stderr.
+fn kill_valve_under_way(prefix: &str, valve: &str, extra: &[&str]) -> (Output, String) {
+    let mut args = vec![
+        "--clock",
+        "virtual",
+        "--cycles",
+        "600",
+        "--prefix",
+        prefix,
+        "--ack-timeout-ms",
+        "1000",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let (mut child, rx) = spawn_up(&args);
+    let launcher = child.id();
+    let mut log = until_ready(&rx);
+    std::thread::sleep(Duration::from_secs(1));
+    let victim = valve_pid(launcher, valve).unwrap_or_else(|| panic!("the process of {valve}"));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill"
+    );
+    kill_hard(victim);
+    let output = child.wait_with_output().unwrap();
+    log.extend(rest(&rx));
+    (output, log.join("\n"))
 }
 
 fn kill_hard(pid: i32) {

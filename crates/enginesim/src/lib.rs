@@ -32,8 +32,9 @@ use serde::Serialize;
 mod valve;
 pub use valve::{
     engine_controller_config, first_planned_gas, plain_world, valve_bench, valve_world,
-    EventTargets, ValveRunner, BLOWDOWN_PLAN_MARGIN, ENGINE_OPENING_PLAN_CONTACT_MPS,
-    ESTIMATE_GAIN, MIN_WINDOW_S,
+    EstimatesAgainstPlan, EventTargets, MemoryError, ValveMemory, ValveRunner,
+    BLOWDOWN_PLAN_MARGIN, ENGINE_OPENING_PLAN_CONTACT_MPS, ESTIMATE_GAIN,
+    MAX_ESTIMATE_AGAINST_PLAN_MS, MIN_WINDOW_S, VALVE_MEMORY_VERSION,
 };
 
 /// Most cycles one simulation runs.

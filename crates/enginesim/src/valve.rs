@@ -277,6 +277,10 @@ fn planned_estimates(session: &Session<'_>, checking_lift_m: f64) -> [Estimates;
 /// One valve of the engine: its closed-loop session and its running timing estimates.
 #[derive(Debug, Clone)]
 pub struct ValveRunner<'a> {
+    /// The controller's name (`ControllerChoice::name`) and the seed of the simulated plant
+    /// (its spread and sensor noise), which its memory records.
+    controller: &'static str,
+    plant_seed: u64,
     session: Session<'a>,
     crank: Crank,
     index: usize,
@@ -312,6 +316,8 @@ impl<'a> ValveRunner<'a> {
         session.set_timing_gap(Some(checking_lift_m));
         let [opening, closing] = planned_estimates(&session, checking_lift_m);
         Ok(Self {
+            controller: bench.controller.name(),
+            plant_seed: bench.scenario.seed,
             session,
             crank,
             index,
@@ -359,6 +365,50 @@ impl<'a> ValveRunner<'a> {
     /// The valve's session (plant, controller, clock).
     pub fn session(&self) -> &Session<'a> {
         &self.session
+    }
+
+    /// What this valve has learned of itself, to be saved: its running estimates against its
+    /// controller's plans, and the controller's learned table.
+    pub fn memory(&self) -> ValveMemory {
+        let planned = planned_estimates(&self.session, self.checking_lift_m);
+        let against_plan = |e: &Estimates, p: &Estimates| EstimatesAgainstPlan {
+            release_ms: (e.release_s - p.release_s) * 1e3,
+            transition_ms: (e.transition_s - p.transition_s) * 1e3,
+            edge_ms: (e.edge_s - p.edge_s) * 1e3,
+        };
+        ValveMemory {
+            version: VALVE_MEMORY_VERSION,
+            valve: self.name.clone(),
+            plant_seed: self.plant_seed,
+            controller: self.controller.to_string(),
+            opening: against_plan(&self.opening, &planned[0]),
+            closing: against_plan(&self.closing, &planned[1]),
+            learned: *self.session.controller().learned_table(),
+        }
+    }
+
+    /// Goes on from `memory` (saved by [`ValveRunner::memory`] of this valve under the same
+    /// controller): the running estimates are this valve's plans plus what it had learned
+    /// against them, so a memory from another operating point (another blowdown) still
+    /// applies; the learned table is the controller's again.
+    pub fn restore(&mut self, memory: &ValveMemory) -> Result<(), MemoryError> {
+        memory.check(&self.name, self.plant_seed, self.controller)?;
+        self.session
+            .controller_mut()
+            .set_learned_table(memory.learned)
+            .map_err(MemoryError::Learned)?;
+        let planned = planned_estimates(&self.session, self.checking_lift_m);
+        for (estimate, (p, m)) in [&mut self.opening, &mut self.closing]
+            .into_iter()
+            .zip(planned.iter().zip([&memory.opening, &memory.closing]))
+        {
+            *estimate = Estimates {
+                release_s: p.release_s + m.release_ms * 1e-3,
+                transition_s: p.transition_s + m.transition_ms * 1e-3,
+                edge_s: p.edge_s + m.edge_ms * 1e-3,
+            };
+        }
+        Ok(())
     }
 
     /// Index of the valve in the engine.
@@ -555,6 +605,110 @@ impl<'a> ValveRunner<'a> {
 fn update(old: &mut f64, new: Option<f64>) {
     if let Some(x) = new {
         *old += ESTIMATE_GAIN * (x - *old);
+    }
+}
+
+/// Version of the [`ValveMemory`] layout; a memory of another version is refused.
+pub const VALVE_MEMORY_VERSION: u32 = 1;
+
+/// The largest difference from its plan a saved estimate may have [ms]: a valve whose flights
+/// differ from their plans by more has failed, and its memory is not to be trusted.
+pub const MAX_ESTIMATE_AGAINST_PLAN_MS: f64 = 10.0;
+
+/// What one engine valve has learned of itself, saved by its process (as TOML) so that a
+/// restart, after a crash or between runs, goes on from it instead of from its plans.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatesAgainstPlan {
+    /// Running estimate minus the plan's: release delay, transition time, time to the edge
+    /// (the checking lift) from the command [ms].
+    pub release_ms: f64,
+    pub transition_ms: f64,
+    pub edge_ms: f64,
+}
+
+/// See [`EstimatesAgainstPlan`]: the memory of one valve.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValveMemory {
+    pub version: u32,
+    /// The valve's name (`c1.in1`), the seed its simulated plant was drawn with (a memory is
+    /// of one plant) and the controller that learned it (`lq-learn`).
+    pub valve: String,
+    pub plant_seed: u64,
+    pub controller: String,
+    pub opening: EstimatesAgainstPlan,
+    pub closing: EstimatesAgainstPlan,
+    /// The controller's learned feedforward (zero for a controller that does not learn).
+    pub learned: camless_control::LearnedTable,
+}
+
+/// Why a valve memory was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MemoryError {
+    #[error("valve memory version {found}, expected {expected}: delete it to start afresh")]
+    Version { found: u32, expected: u32 },
+    #[error("valve memory of valve {found}, this is valve {expected}")]
+    Valve { found: String, expected: String },
+    #[error(
+        "valve memory of the plant of seed {found}, this run's plants are of seed {expected}: \
+         give this run its own state directory"
+    )]
+    Plant { found: u64, expected: u64 },
+    #[error(
+        "valve memory learned by controller {found}, this valve flies {expected}: delete it or \
+         give this run its own state directory"
+    )]
+    Controller { found: String, expected: String },
+    #[error(
+        "valve memory field {field} = {value} ms: expected a finite value within \
+         +-{MAX_ESTIMATE_AGAINST_PLAN_MS} ms of the plan"
+    )]
+    Estimate { field: &'static str, value: f64 },
+    #[error("valve memory: {0}")]
+    Learned(camless_control::LearnedTableError),
+}
+
+impl ValveMemory {
+    /// Checks a loaded memory against the valve and controller it is for.
+    pub fn check(&self, valve: &str, plant_seed: u64, controller: &str) -> Result<(), MemoryError> {
+        if self.version != VALVE_MEMORY_VERSION {
+            return Err(MemoryError::Version {
+                found: self.version,
+                expected: VALVE_MEMORY_VERSION,
+            });
+        }
+        if self.valve != valve {
+            return Err(MemoryError::Valve {
+                found: self.valve.clone(),
+                expected: valve.to_string(),
+            });
+        }
+        if self.plant_seed != plant_seed {
+            return Err(MemoryError::Plant {
+                found: self.plant_seed,
+                expected: plant_seed,
+            });
+        }
+        if self.controller != controller {
+            return Err(MemoryError::Controller {
+                found: self.controller.clone(),
+                expected: controller.to_string(),
+            });
+        }
+        for (field, value) in [
+            ("opening.release_ms", self.opening.release_ms),
+            ("opening.transition_ms", self.opening.transition_ms),
+            ("opening.edge_ms", self.opening.edge_ms),
+            ("closing.release_ms", self.closing.release_ms),
+            ("closing.transition_ms", self.closing.transition_ms),
+            ("closing.edge_ms", self.closing.edge_ms),
+        ] {
+            if !(value.is_finite() && value.abs() <= MAX_ESTIMATE_AGAINST_PLAN_MS) {
+                return Err(MemoryError::Estimate { field, value });
+            }
+        }
+        self.learned.validate().map_err(MemoryError::Learned)
     }
 }
 

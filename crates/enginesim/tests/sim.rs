@@ -553,3 +553,76 @@ fn a_learning_valve_learns_slowly_enough_for_its_edges_to_follow() {
     let v = t.contact_velocity_mean_mps.expect("contact");
     assert!(v < 0.155, "mean contact velocity {v} m/s");
 }
+
+#[test]
+fn a_valve_memory_goes_back_into_a_new_valve_as_it_was_saved() {
+    // What a valve process writes and the process that replaces it reads (docs/service.md,
+    // "Valve memory"): the running estimates against the plans and the learned table.
+    use camless_control::LearnedTable;
+    use camless_engine::Crank;
+    use camless_enginesim::{plain_world, valve_bench, MemoryError, ValveMemory, ValveRunner};
+    let plain = plain_world(&Scenario::paper(), 1);
+    let designs = DesignCache::new();
+    let (bench, _) = valve_bench(&plain, &plain, ControllerChoice::LqLearn, &designs).expect("ok");
+    let runner = |name: &str| {
+        ValveRunner::new(
+            &bench,
+            0,
+            name,
+            Crank::constant(1500.0).expect("ok"),
+            0.0,
+            12e-3,
+            0.15e-3,
+        )
+        .expect("ok")
+    };
+    let fresh = runner("c1.in1").memory();
+    assert_eq!(fresh.controller, "lq-learn");
+    assert_eq!(fresh.opening.edge_ms, 0.0, "a new valve is on its plans");
+    assert_eq!(fresh.learned, LearnedTable::default());
+
+    let mut saved = fresh.clone();
+    saved.opening.release_ms = 0.031;
+    saved.opening.transition_ms = -0.25;
+    saved.closing.edge_ms = 0.4;
+    saved.learned.towards_lower.flux_offset_wb = -2.5e-3;
+    saved.learned.towards_lower.cycles = 40;
+    let text = toml::to_string(&saved).expect("ok");
+    let read: ValveMemory = toml::from_str(&text).expect("ok");
+    let mut next = runner("c1.in1");
+    next.restore(&read).expect("ok");
+    let back = next.memory();
+    assert!((back.opening.release_ms - 0.031).abs() < 1e-9, "{back:?}");
+    assert!((back.opening.transition_ms + 0.25).abs() < 1e-9, "{back:?}");
+    assert!((back.closing.edge_ms - 0.4).abs() < 1e-9, "{back:?}");
+    assert_eq!(back.learned, saved.learned);
+    // The estimates a command is timed by moved with it.
+    let planned_ms = runner("c1.in1").learned().open_release_delay_ms;
+    assert!((next.learned().open_release_delay_ms - planned_ms - 0.031).abs() < 1e-9);
+
+    // Refused: another valve's, another controller's, an estimate far off its plan.
+    let other = runner("c1.in2").restore(&read);
+    assert!(matches!(other, Err(MemoryError::Valve { .. })), "{other:?}");
+    let mut seeded = read.clone();
+    seeded.plant_seed = 2;
+    assert!(matches!(
+        runner("c1.in1").restore(&seeded),
+        Err(MemoryError::Plant { .. })
+    ));
+    let mut wrong = read.clone();
+    wrong.controller = "lq".into();
+    assert!(matches!(
+        runner("c1.in1").restore(&wrong),
+        Err(MemoryError::Controller { .. })
+    ));
+    let mut far = read.clone();
+    far.closing.transition_ms = f64::NAN;
+    let err = runner("c1.in1").restore(&far).expect_err("refused");
+    assert!(err.to_string().contains("closing.transition_ms"), "{err}");
+    let mut old = read;
+    old.version = 0;
+    assert!(matches!(
+        runner("c1.in1").restore(&old),
+        Err(MemoryError::Version { .. })
+    ));
+}

@@ -31,6 +31,9 @@ pub enum ServiceError {
     /// Valve processes that never announced themselves.
     #[error("no valve controller announced itself within {waited_s} s for: {missing}")]
     NotReady { waited_s: f64, missing: String },
+    /// A valve's memory file could not be read, parsed or written, or was refused.
+    #[error("valve memory {path}: {message}")]
+    Memory { path: String, message: String },
     /// A valve received a command for another valve (a wiring error).
     #[error("valve {valve} received a command for valve index {got}")]
     Misrouted { valve: String, got: usize },

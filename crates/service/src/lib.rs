@@ -22,4 +22,7 @@ mod valve;
 pub use error::ServiceError;
 pub use scheduler::{run_scheduler, SchedulerOptions, ServiceReport, ValveStatus};
 pub use spec::{Clock, RunSpec};
-pub use valve::{run_valve, ValveActuator, ValveOptions, ValveSummary};
+pub use valve::{
+    read_memory, run_valve, write_memory, ValveActuator, ValveOptions, ValveSummary,
+    MEMORY_SAVE_EVENTS,
+};

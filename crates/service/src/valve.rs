@@ -7,6 +7,7 @@
 //! simulation does, so both give the same transitions.
 
 use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use camless_bus::{
@@ -16,7 +17,7 @@ use camless_bus::{
 use camless_engine::{Blowdown, OperatingPoint};
 use camless_enginesim::{
     first_planned_gas, plain_world, valve_bench, valve_world, EventRecord, EventTargets,
-    ValveRunner,
+    ValveMemory, ValveRunner,
 };
 use camless_testbench::{DesignCache, TransitionTrace};
 
@@ -25,7 +26,7 @@ use crate::spec::{Clock, RunSpec};
 use crate::ServiceError;
 
 /// How a valve process runs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct ValveOptions {
     /// The process was restarted after a crash: it finds the armature at rest in the neutral
     /// position and starts up onto the closed seat before it flies anything; events whose
@@ -53,6 +54,12 @@ pub struct ValveOptions {
     /// design's seconds of CPU at that priority would trip the kernel's real-time throttling,
     /// which stops every real-time thread for tens of milliseconds).
     pub on_ready: Option<fn()>,
+    /// The valve's memory file ([`ValveMemory`], TOML): loaded before the first event if it
+    /// exists, written every [`MEMORY_SAVE_EVENTS`] events and at the end (through a file
+    /// beside it and a rename, so a crash never leaves half a file). What the valve has
+    /// learned of itself (its running timing estimates, the learning controller's table)
+    /// survives a restart of the process.
+    pub memory: Option<PathBuf>,
 }
 
 impl Default for ValveOptions {
@@ -65,9 +72,14 @@ impl Default for ValveOptions {
             orphan_timeout: Duration::from_secs(30),
             trace: false,
             on_ready: None,
+            memory: None,
         }
     }
 }
+
+/// A valve writes its memory after this many events (and at the end): a crash loses at most
+/// that much of what it learned (the learning settles in three cycles, docs/control.md).
+pub const MEMORY_SAVE_EVENTS: u64 = 10;
 
 /// Longest start-up from neutral [s] before the valve reports itself faulted.
 const START_UP_LIMIT_S: f64 = 0.5;
@@ -92,6 +104,11 @@ pub struct ValveSummary {
     pub start_up_s: Option<f64>,
     /// The scheduler stopped the run (rather than a signal or an orphan timeout).
     pub stopped_by_scheduler: bool,
+    /// The valve went on from its memory file, whose learning controller had learned over
+    /// this many flights (0 for a controller that does not learn).
+    pub memory_loaded_cycles: Option<u32>,
+    /// Times the memory file was written.
+    pub memory_saves: u64,
 }
 
 struct Ports<T: Transport> {
@@ -107,6 +124,9 @@ struct Ports<T: Transport> {
 struct State {
     index: usize,
     name: String,
+    /// Events done when the memory was last written, and whether a write has failed.
+    saved_at: u64,
+    memory_write_failed: bool,
     queue: VecDeque<EventTargets>,
     gas: Option<Blowdown>,
     received_any: bool,
@@ -153,6 +173,17 @@ pub fn run_valve<T: Transport>(
             count: ids.len(),
         });
     };
+    // A memory this valve would refuse stops it before it announces itself.
+    let memory = match options.memory.as_deref().filter(|p| p.exists()) {
+        Some(path) => {
+            let memory = read_memory(path)?;
+            memory
+                .check(vid.as_str(), spec.op.seed, spec.controller.name())
+                .map_err(|e| memory_error(path, e))?;
+            Some(memory)
+        }
+        None => None,
+    };
     let e = &spec.engine_id;
     // Receivers first: a receiver only gets what is sent after it exists.
     let mut ports = Ports::<T> {
@@ -183,6 +214,8 @@ pub fn run_valve<T: Transport>(
         last_cycle: None,
         crank_seq: SenderGaps::new(options.restarted),
         command_seq: SenderGaps::new(options.restarted),
+        saved_at: 0,
+        memory_write_failed: false,
     };
     // The controller design takes a while: make it before announcing the valve, for the gas
     // force the valve expects from its own plan of the first cycles. The first command decides;
@@ -232,7 +265,43 @@ pub fn run_valve<T: Transport>(
         spec.engine.timing.checking_lift_mm * 1e-3,
     )?;
     runner.set_tracing(options.trace);
+    if let (Some(path), Some(memory)) = (options.memory.as_deref(), memory) {
+        runner.restore(&memory).map_err(|e| memory_error(path, e))?;
+        let cycles = memory.learned.towards_upper.cycles + memory.learned.towards_lower.cycles;
+        st.summary.memory_loaded_cycles = Some(cycles);
+        eprintln!(
+            "valve {}: goes on from its memory {} ({} {} flights learned)",
+            st.name,
+            path.display(),
+            cycles,
+            memory.controller
+        );
+    }
     drive(transport, &mut ports, st, &mut runner, spec, options)
+}
+
+fn memory_error(path: &Path, e: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Memory {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Reads a valve memory file (TOML), refusing a bad one with what is wrong in it.
+pub fn read_memory(path: &Path) -> Result<ValveMemory, ServiceError> {
+    let text = std::fs::read_to_string(path).map_err(|e| memory_error(path, e))?;
+    toml::from_str(&text).map_err(|e| memory_error(path, e))
+}
+
+/// Writes a valve memory file: to a file beside it first, then renamed over it, so that a
+/// crash in between leaves the old memory whole.
+pub fn write_memory(path: &Path, memory: &ValveMemory) -> Result<(), ServiceError> {
+    let text = toml::to_string(memory).map_err(|e| memory_error(path, e))?;
+    let mut partial = path.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = PathBuf::from(partial);
+    std::fs::write(&partial, text).map_err(|e| memory_error(&partial, e))?;
+    std::fs::rename(&partial, path).map_err(|e| memory_error(path, e))
 }
 
 /// What a valve process drives: one valve's actuator under its controller, flying each
@@ -261,6 +330,10 @@ pub trait ValveActuator {
     fn last_trace(&self) -> Option<&TransitionTrace> {
         None
     }
+    /// What the valve has learned of itself, to be saved.
+    fn memory(&self) -> Option<ValveMemory> {
+        None
+    }
 }
 
 impl ValveActuator for ValveRunner<'_> {
@@ -287,6 +360,9 @@ impl ValveActuator for ValveRunner<'_> {
     }
     fn last_trace(&self) -> Option<&TransitionTrace> {
         ValveRunner::last_trace(self)
+    }
+    fn memory(&self) -> Option<ValveMemory> {
+        Some(ValveRunner::memory(self))
     }
 }
 
@@ -344,6 +420,7 @@ fn drive<T: Transport, A: ValveActuator>(
                     st.report(ports, &opening, actuator.last_trace())?;
                     let closing = actuator.close(&ev, st.queue.front());
                     st.report(ports, &closing, actuator.last_trace())?;
+                    st.save_memory(actuator, options, false)?;
                 }
                 if st.stop {
                     actuator.hold_until(end_s);
@@ -407,6 +484,7 @@ fn drive<T: Transport, A: ValveActuator>(
                         };
                         opened = !opened;
                         st.report(ports, &record, actuator.last_trace())?;
+                        st.save_memory(actuator, options, false)?;
                         st.health_state = HealthState::Running;
                     }
                     _ => {
@@ -424,6 +502,7 @@ fn drive<T: Transport, A: ValveActuator>(
             }
         }
     }
+    st.save_memory(actuator, options, true)?;
     st.health_state = HealthState::Stopping;
     st.heartbeat(ports, options, true);
     Ok(st.summary)
@@ -445,6 +524,46 @@ fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, Servic
 }
 
 impl State {
+    /// Writes the valve's memory, if it has a file: at the end (`last`), or after every
+    /// [`MEMORY_SAVE_EVENTS`] events. A failed write in the run is reported once and the valve
+    /// flies on (the engine needs it more than the file); the last one is an error.
+    fn save_memory<A: ValveActuator>(
+        &mut self,
+        actuator: &A,
+        options: &ValveOptions,
+        last: bool,
+    ) -> Result<(), ServiceError> {
+        let (Some(path), Some(memory)) = (options.memory.as_deref(), actuator.memory()) else {
+            return Ok(());
+        };
+        let events = self.summary.transitions / 2;
+        if !last
+            && (events == 0
+                || !events.is_multiple_of(MEMORY_SAVE_EVENTS)
+                || events == self.saved_at)
+        {
+            return Ok(());
+        }
+        self.saved_at = events;
+        match write_memory(path, &memory) {
+            Ok(()) => {
+                self.summary.memory_saves += 1;
+                Ok(())
+            }
+            Err(e) if last => Err(e),
+            Err(e) => {
+                if !self.memory_write_failed {
+                    eprintln!(
+                        "valve {}: {e} (flying on; retried every {MEMORY_SAVE_EVENTS} events)",
+                        self.name
+                    );
+                    self.memory_write_failed = true;
+                }
+                Ok(())
+            }
+        }
+    }
+
     /// Engine time now, from the last crank state and the time since it arrived.
     fn engine_now(&self) -> Option<f64> {
         self.clock_offset_s
