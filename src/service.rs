@@ -66,8 +66,9 @@ pub struct RunArgs {
     /// Seed of every valve's plant spread and sensor noise.
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
-    /// The valve controller.
-    #[arg(long, value_enum, default_value_t = ControllerArg::Lq)]
+    /// The valve controller. Default: the learning controller, which the engine's valves fly
+    /// softer than the plain LQ and with fewer failures on weak plants (docs/sim.md).
+    #[arg(long, value_enum, default_value_t = ControllerArg::LqLearn)]
     controller: ControllerArg,
     #[arg(long, value_enum, default_value_t = ClockArg::Real)]
     clock: ClockArg,

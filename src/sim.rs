@@ -86,8 +86,9 @@ pub struct SimArgs {
     /// is replaced by the engine's blowdown (exhaust) or none (intake).
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
-    /// The valve controller.
-    #[arg(long, value_enum, default_value_t = ControllerArg::Lq)]
+    /// The valve controller. Default: the learning controller, which the engine's valves fly
+    /// softer than the plain LQ and with fewer failures on weak plants (docs/sim.md).
+    #[arg(long, value_enum, default_value_t = ControllerArg::LqLearn)]
     controller: ControllerArg,
     /// Print the report as JSON instead of the table (with --rpm-sweep: {"sweep": [report per
     /// speed], "first_infeasible_rpm", "degradation_rule"}).
