@@ -29,6 +29,8 @@ fn sim_json_has_an_entry_per_valve_of_the_i4() {
     }
     assert_eq!(v["total"]["transitions"], 64);
     assert_eq!(v["valve_count"], 16);
+    // The default controller is the learning one (docs/sim.md).
+    assert_eq!(v["controller"], "lq-learn", "{}", v["controller"]);
 }
 
 #[test]

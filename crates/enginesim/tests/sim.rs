@@ -280,7 +280,8 @@ fn an_exhaust_opening_is_late_against_its_own_estimate_not_the_bench_deadline() 
 
 #[test]
 fn the_acceptance_run_lands_every_valve_every_time_on_time() {
-    // Issue 4's run: the I4 at 1500 rpm, load 0.6, 200 cycles, the paper scenario (seed 1, as
+    // Issue 4's run with `lq` (the default controller until 2026-12-24; the default's is the
+    // next test): the I4 at 1500 rpm, load 0.6, 200 cycles, the paper scenario (seed 1, as
     // docs/sim.md reports it). What holds today is pinned: every transition lands, none fails,
     // the timing error p99 is within a crank degree, and each edge (at the checking lift) lies
     // between the departure and the touch. The contact velocity is not yet at the 0.1 m/s
@@ -530,6 +531,30 @@ fn on_a_160_v_rail_the_valves_plan_for_the_supply_they_measure() {
     assert_eq!(measured.landed, measured.transitions, "{measured:?}");
     let blind = at("supply_v = 160.0\n[sensors.supply]\nmeasured = false");
     assert!(blind.failures > 0, "{blind:?}");
+}
+
+#[test]
+fn the_acceptance_run_with_the_default_learning_controller() {
+    // Issue 4's run with `lq-learn`, the default controller of `camless sim` and `camless up`
+    // (docs/sim.md, "Measured"): every transition lands, none fails, the timing error p99 is
+    // within a crank degree. The contact velocity (0.143 m/s today, 0.219 with `lq`) is not
+    // yet at the 0.1 m/s asked; its bound only catches a regression.
+    let report = sim_i4(
+        &Scenario::paper(),
+        ControllerChoice::LqLearn,
+        1500.0,
+        0.6,
+        200,
+        1,
+    );
+    let t = &report.total;
+    assert_eq!(t.transitions, 6400, "{t:?}");
+    assert_eq!(t.landed, t.transitions, "{t:?}");
+    assert_eq!(t.failures, 0, "{t:?}");
+    let p99 = t.timing_error_p99_deg.expect("timing");
+    assert!(p99 <= 0.5, "timing error p99 {p99} deg");
+    let v = t.contact_velocity_mean_mps.expect("contact");
+    assert!(v < 0.155, "mean contact velocity {v} m/s");
 }
 
 #[test]
