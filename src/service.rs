@@ -17,7 +17,7 @@ use camless_bus::{
 };
 use camless_enginesim::SimOptions;
 use camless_service::{
-    read_memory, run_scheduler, run_valve, Clock, RunSpec, SchedulerOptions, ServiceReport,
+    load_memory, run_scheduler, run_valve, Clock, RunSpec, SchedulerOptions, ServiceReport,
     ValveOptions, ValveStatus,
 };
 use camless_testbench::{ControllerChoice, OpenLoopCatch};
@@ -465,18 +465,12 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     );
     // A memory the valves would refuse fails here once, not in a restart loop of each.
     for id in &ids {
-        let path = state.path.join(format!("{}.toml", id.as_str()));
-        if path.exists() {
-            read_memory(&path)
-                .and_then(|m| {
-                    m.check(id.as_str(), spec.op.seed, spec.controller.name())
-                        .map_err(|e| camless_service::ServiceError::Memory {
-                            path: path.display().to_string(),
-                            message: e.to_string(),
-                        })
-                })
-                .context("--state-dir")?;
-        }
+        load_memory(
+            &state.path.join(format!("{}.toml", id.as_str())),
+            id.as_str(),
+            &spec,
+        )
+        .context("--state-dir")?;
     }
     let stale = cleanup_stale(&bus.prefix).context("cleaning stale bus resources")?;
     if stale.removed + stale.failed > 0 {

@@ -23,6 +23,6 @@ pub use error::ServiceError;
 pub use scheduler::{run_scheduler, SchedulerOptions, ServiceReport, ValveStatus};
 pub use spec::{Clock, RunSpec};
 pub use valve::{
-    read_memory, run_valve, write_memory, ValveActuator, ValveOptions, ValveSummary,
+    load_memory, read_memory, run_valve, write_memory, ValveActuator, ValveOptions, ValveSummary,
     MEMORY_SAVE_EVENTS,
 };

@@ -106,7 +106,7 @@ pub struct ValveSummary {
     pub stopped_by_scheduler: bool,
     /// The valve went on from its memory file, whose learning controller had learned over
     /// this many flights (0 for a controller that does not learn).
-    pub memory_loaded_cycles: Option<u32>,
+    pub memory_loaded_flights: Option<u32>,
     /// Times the memory file was written.
     pub memory_saves: u64,
 }
@@ -174,14 +174,8 @@ pub fn run_valve<T: Transport>(
         });
     };
     // A memory this valve would refuse stops it before it announces itself.
-    let memory = match options.memory.as_deref().filter(|p| p.exists()) {
-        Some(path) => {
-            let memory = read_memory(path)?;
-            memory
-                .check(vid.as_str(), spec.op.seed, spec.controller.name())
-                .map_err(|e| memory_error(path, e))?;
-            Some(memory)
-        }
+    let memory = match options.memory.as_deref() {
+        Some(path) => load_memory(path, vid.as_str(), spec)?,
         None => None,
     };
     let e = &spec.engine_id;
@@ -267,13 +261,13 @@ pub fn run_valve<T: Transport>(
     runner.set_tracing(options.trace);
     if let (Some(path), Some(memory)) = (options.memory.as_deref(), memory) {
         runner.restore(&memory).map_err(|e| memory_error(path, e))?;
-        let cycles = memory.learned.towards_upper.cycles + memory.learned.towards_lower.cycles;
-        st.summary.memory_loaded_cycles = Some(cycles);
+        let flights = memory.learned.towards_upper.cycles + memory.learned.towards_lower.cycles;
+        st.summary.memory_loaded_flights = Some(flights);
         eprintln!(
             "valve {}: goes on from its memory {} ({} {} flights learned)",
             st.name,
             path.display(),
-            cycles,
+            flights,
             memory.controller
         );
     }
@@ -291,6 +285,23 @@ fn memory_error(path: &Path, e: impl std::fmt::Display) -> ServiceError {
 pub fn read_memory(path: &Path) -> Result<ValveMemory, ServiceError> {
     let text = std::fs::read_to_string(path).map_err(|e| memory_error(path, e))?;
     toml::from_str(&text).map_err(|e| memory_error(path, e))
+}
+
+/// The memory of valve `valve` in the run `spec` from `path`: `None` if there is no such file
+/// yet, an error if it is not a memory or one of another valve, plant (seed) or controller.
+pub fn load_memory(
+    path: &Path,
+    valve: &str,
+    spec: &RunSpec,
+) -> Result<Option<ValveMemory>, ServiceError> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let memory = read_memory(path)?;
+    memory
+        .check(valve, spec.op.seed, spec.controller.name())
+        .map_err(|e| memory_error(path, e))?;
+    Ok(Some(memory))
 }
 
 /// Writes a valve memory file: to a file beside it first, then renamed over it, so that a
