@@ -800,6 +800,39 @@ impl Reference {
         }
     }
 
+    /// How much later the model crosses `position_m` (travel frame, towards the target seat)
+    /// per weber of flux offset on its schedule [s/Wb]: the plan flown again with the schedule
+    /// raised by 2 mWb, as [`Reference::learning_grid`] flies it. A valve that times its
+    /// commands by its own running estimates moves them by as much when its learning changes
+    /// the offset, instead of learning the change a flight late. Zero where the raised flight
+    /// does not get there.
+    pub fn offset_time_shift(
+        &self,
+        model: &ActuatorParams,
+        plan: &ReferencePlan,
+        position_m: f64,
+    ) -> f64 {
+        let delta = 2e-3;
+        let raised = self.schedule.raised(delta);
+        let (_, _, trace) = fly(
+            model,
+            self.to,
+            plan,
+            &raised,
+            &self.flux_loop,
+            self.precharge_s,
+            true,
+        );
+        let crossing = trace.windows(2).find_map(|w| {
+            let (a, b) = (w[0], w[1]);
+            (a.1 < position_m && b.1 >= position_m).then(|| {
+                let f = (position_m - a.1) / (b.1 - a.1).max(1e-15);
+                a.0 + f * (b.0 - a.0)
+            })
+        });
+        crossing.map_or(0.0, |t| (t - self.time_at_position(position_m)) / delta)
+    }
+
     /// The reference `tau` seconds after the release command (the last sample once the plan is
     /// over).
     #[inline]

@@ -1163,6 +1163,19 @@ impl ValveController {
         self.design.as_ref().map(|d| &d.direction(to).reference)
     }
 
+    /// How much later a flight towards `to` crosses `position_m` (travel frame) per weber of
+    /// learned flux offset [s/Wb] (`Reference::offset_time_shift` of its plan); zero for a
+    /// controller that does not learn.
+    pub fn offset_time_shift(&self, to: Seat, position_m: f64) -> f64 {
+        match (self.config.kind, self.design.as_ref()) {
+            (ControllerKind::Lq(settings), Some(design)) if settings.learning => design
+                .direction(to)
+                .reference
+                .offset_time_shift(&self.model, &settings.plan, position_m),
+            _ => 0.0,
+        }
+    }
+
     /// The observer's estimate of the state during the last flight sample, if this controller
     /// runs an observer (lab frame: z, dz/dt, catching-coil current).
     pub fn estimate(&self) -> Option<StateEstimate> {

@@ -205,3 +205,25 @@ fn against_the_full_load_blowdown_the_catching_coil_is_pre_charged() {
         settings.switch_gap_m
     );
 }
+
+#[test]
+fn more_learned_flux_brings_the_arrival_earlier_and_leaves_the_departure() {
+    // What an engine valve moves its edge estimates by when its learning changes the flux
+    // offset (`Reference::offset_time_shift`): a raised catching flux pulls the armature in
+    // sooner over the last millimetre, and hardly touches when it leaves the other seat.
+    let model = ActuatorParams::default();
+    let settings = LqSettings::default();
+    let d = design(GasBelief::none());
+    let closing = &d.direction(Seat::Upper).reference;
+    let z0 = model.mechanical.half_travel_m;
+    let arrival = closing.offset_time_shift(&model, &settings.plan, z0 - 0.15e-3);
+    let departure = closing.offset_time_shift(&model, &settings.plan, -z0 + 0.15e-3);
+    // -3.7 ms/Wb at the checking lift (about 4 us earlier per mWb of offset), -0.3 at the
+    // departure.
+    assert!(arrival < -1e-3, "arrival {arrival} s/Wb");
+    assert!(arrival > -0.1, "arrival {arrival} s/Wb");
+    assert!(
+        departure.abs() < 0.2 * arrival.abs(),
+        "departure {departure} s/Wb"
+    );
+}

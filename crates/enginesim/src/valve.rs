@@ -185,9 +185,10 @@ pub const ENGINE_FLOOR_GAP_M: f64 = 20e-6;
 /// `LqSettings::learning_gain`). An engine valve learns over hundreds of cycles, and each
 /// change the learning makes to a flight moves its closing edge, which the valve's running
 /// estimates follow a cycle late: at 3000 rpm and load 0.6 (100 cycles, seed 1) the timing
-/// error p99 is 1.49 degrees at 0.3 against 2.08 at 0.6 (1.22 at 0.15, but landing harder,
-/// 0.149 m/s against 0.146). At 1500 rpm and load 0.6, 200 cycles, 0.143 m/s instead of 0.146,
-/// p99 0.270 degrees, no transition failing.
+/// error p99 was 1.49 degrees at 0.3 against 2.08 at 0.6 (1.22 at 0.15, but landing harder,
+/// 0.149 m/s against 0.146), before the edge estimates followed the learning's changes
+/// (`Estimates::follow_offset`: 1.35 since). At 1500 rpm and load 0.6, 200 cycles, 0.143 m/s
+/// instead of 0.146, no transition failing.
 pub const ENGINE_LEARNING_GAIN: f64 = 0.3;
 
 /// Inside this gap an engine valve's observer reads the gap from the coil current too
@@ -292,6 +293,9 @@ pub struct ValveRunner<'a> {
     closing: Estimates,
     /// The loop of the last transition, recorded when tracing is on.
     trace: Option<TransitionTrace>,
+    /// How much later the edge of an opening and of a closing comes per weber of learned flux
+    /// offset [s/Wb] (`ValveController::offset_time_shifts`).
+    offset_shifts: [f64; 2],
 }
 
 impl<'a> ValveRunner<'a> {
@@ -315,7 +319,9 @@ impl<'a> ValveRunner<'a> {
         let mut session = bench.session(index as u64, DEFAULT_METHOD, Seat::Upper)?;
         session.set_timing_gap(Some(checking_lift_m));
         let [opening, closing] = planned_estimates(&session, checking_lift_m);
+        let offset_shifts = offset_shifts(&session, checking_lift_m);
         Ok(Self {
+            offset_shifts,
             controller: bench.controller.name(),
             plant_seed: bench.scenario.seed,
             session,
@@ -339,6 +345,7 @@ impl<'a> ValveRunner<'a> {
         let before = planned_estimates(&self.session, self.checking_lift_m);
         self.session.enter(bench)?;
         let after = planned_estimates(&self.session, self.checking_lift_m);
+        self.offset_shifts = offset_shifts(&self.session, self.checking_lift_m);
         for (estimate, (b, a)) in [&mut self.opening, &mut self.closing]
             .into_iter()
             .zip(before.into_iter().zip(after))
@@ -495,8 +502,11 @@ impl<'a> ValveRunner<'a> {
         let t_open = self.open_command_s(event);
         let t_close = self.close_command_s(event);
         let w = (t_close - t_open).min(self.window_s).max(MIN_WINDOW_S);
+        let before = self.learned_offset_wb(Seat::Lower);
         let o = self.transition(Seat::Lower, t_open, w, trace);
         self.opening.learn(&o, o.leave_mark_ms);
+        let change = self.learned_offset_wb(Seat::Lower) - before;
+        self.opening.follow_offset(change, self.offset_shifts[0]);
         self.record(event, EventKind::Open, &o, self.gas_at_open_n)
     }
 
@@ -512,9 +522,21 @@ impl<'a> ValveRunner<'a> {
                 .min(self.window_s)
                 .max(MIN_WINDOW_S)
         });
+        let before = self.learned_offset_wb(Seat::Upper);
         let o = self.transition(Seat::Upper, t_close, w, trace);
         self.closing.learn(&o, o.arrive_mark_ms);
+        let change = self.learned_offset_wb(Seat::Upper) - before;
+        self.closing.follow_offset(change, self.offset_shifts[1]);
         self.record(event, EventKind::Close, &o, 0.0)
+    }
+
+    /// The learned flux offset of the flights towards `to` [Wb].
+    fn learned_offset_wb(&self, to: Seat) -> f64 {
+        self.session
+            .controller()
+            .learned_table()
+            .direction(to)
+            .flux_offset_wb
     }
 
     /// A restart: holds on to `t_s`, then puts the armature at rest in the neutral position
@@ -721,7 +743,30 @@ struct Estimates {
     edge_s: f64,
 }
 
+/// How much later the edge of an opening and of a closing comes per weber of learned flux
+/// offset, [opening, closing] [s/Wb]: the edges as in [`planned_estimates`] (the opening's
+/// leaves the closed seat, the closing's reaches it).
+fn offset_shifts(session: &Session<'_>, checking_lift_m: f64) -> [f64; 2] {
+    let z0 = session.plant_params().mechanical.half_travel_m;
+    let c = session.controller();
+    [
+        c.offset_time_shift(Seat::Lower, -z0 + checking_lift_m),
+        c.offset_time_shift(Seat::Upper, z0 - checking_lift_m),
+    ]
+}
+
 impl Estimates {
+    /// Moves the edge estimate by what a change of the learned flux offset does to the next
+    /// flight (`edge_s_per_wb`): the learning changes the flight the valve times its next
+    /// command by, which the estimate would otherwise learn a flight late. The transition
+    /// estimate, which lateness is judged by, is left to the measurements: against the
+    /// blowdown every opening is captured and the learning's offset grows without making the
+    /// flight as much faster as the model says (moved too, the estimate fell behind the
+    /// flights: 4 of the 800 exhaust openings of 100 cycles at 1500 rpm and full load were late).
+    fn follow_offset(&mut self, change_wb: f64, edge_s_per_wb: f64) {
+        self.edge_s += edge_s_per_wb * change_wb;
+    }
+
     /// Updates them from one transition whose edge came `edge_ms` after its command: the
     /// release delay and the edge whenever the valve was held when commanded (a departure, and
     /// the lift through the checking lift, are measured whether the catch works or not), the

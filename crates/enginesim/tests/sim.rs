@@ -560,9 +560,10 @@ fn the_acceptance_run_with_the_default_learning_controller() {
 #[test]
 fn a_learning_valve_learns_slowly_enough_for_its_edges_to_follow() {
     // lq-learn at 3000 rpm, load 0.6, 100 cycles (seed 1): every change the learning makes to
-    // a flight moves its closing edge, which the running estimates follow a cycle late. At the
-    // engine's learning gain (ENGINE_LEARNING_GAIN, 0.3) the timing error p99 is 1.49 degrees;
-    // at the bench's 0.6 it was 2.08, against 1.29 for lq.
+    // a flight moves its closing edge, which the running estimates would follow a cycle late;
+    // they are moved by the model's shift of the edge with the offset instead. The timing
+    // error p99 is 1.35 degrees (1.49 when the estimates only followed the measurements; 2.08
+    // at the bench's learning gain of 0.6 instead of the engine's 0.3; lq: 1.29).
     let report = sim_i4(
         &Scenario::paper(),
         ControllerChoice::LqLearn,
@@ -574,7 +575,7 @@ fn a_learning_valve_learns_slowly_enough_for_its_edges_to_follow() {
     let t = &report.total;
     assert_eq!(t.failures, 0, "{t:?}");
     let p99 = t.timing_error_p99_deg.expect("timing");
-    assert!(p99 < 1.7, "timing error p99 {p99} deg");
+    assert!(p99 < 1.42, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
     assert!(v < 0.155, "mean contact velocity {v} m/s");
 }
