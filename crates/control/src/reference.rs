@@ -456,11 +456,14 @@ impl FluxLoop {
 
 /// One forward flight of the model under `schedule`: (touch: (time from departure, speed),
 /// departure time from the command, trace every microsecond when `record`).
-type PlanFlight = (
-    Option<(f64, f64)>,
-    Option<f64>,
-    Vec<(f64, f64, f64, f64, f64, f64)>,
-);
+type PlanFlight = (Option<(f64, f64)>, Option<f64>, PlanTrace);
+
+/// A recorded flight of the model: (time, position, speed, catching current, catching
+/// voltage, catching flux) every microsecond, in the travel frame.
+type PlanTrace = Vec<(f64, f64, f64, f64, f64, f64)>;
+
+/// The flux offset the model's sensitivities to the learned offset are taken over [Wb].
+const RAISED_OFFSET_WB: f64 = 2e-3;
 
 fn fly(
     model: &ActuatorParams,
@@ -762,17 +765,8 @@ impl Reference {
         let touch_s = self.release_delay_s + self.transition_s;
         let window_s = (touch_s - entry_s).max(1e-6);
         // The model flown with the whole schedule raised by a small offset.
-        let delta = 2e-3;
-        let raised = self.schedule.raised(delta);
-        let (_, _, trace) = fly(
-            model,
-            self.to,
-            plan,
-            &raised,
-            &self.flux_loop,
-            self.precharge_s,
-            true,
-        );
+        let trace = self.raised_flight(model, plan);
+        let delta = RAISED_OFFSET_WB;
         // The approach speed the position sensor would see, planned and raised, fitted the
         // same way as in flight (samples at the controller's rate).
         let band_speed = |samples: &mut dyn Iterator<Item = (f64, f64)>| {
@@ -802,7 +796,7 @@ impl Reference {
 
     /// How much later the model crosses `position_m` (travel frame, towards the target seat)
     /// per weber of flux offset on its schedule [s/Wb]: the plan flown again with the schedule
-    /// raised by 2 mWb, as [`Reference::learning_grid`] flies it. A valve that times its
+    /// raised by [`RAISED_OFFSET_WB`], as [`Reference::learning_grid`] flies it. A valve that times its
     /// commands by its own running estimates moves them by as much when its learning changes
     /// the offset, instead of learning the change a flight late. Zero where the raised flight
     /// does not get there.
@@ -812,8 +806,23 @@ impl Reference {
         plan: &ReferencePlan,
         position_m: f64,
     ) -> f64 {
-        let delta = 2e-3;
-        let raised = self.schedule.raised(delta);
+        let trace = self.raised_flight(model, plan);
+        let crossing = trace.windows(2).find_map(|w| {
+            let (a, b) = (w[0], w[1]);
+            (a.1 < position_m && b.1 >= position_m).then(|| {
+                let f = (position_m - a.1) / (b.1 - a.1).max(1e-15);
+                a.0 + f * (b.0 - a.0)
+            })
+        });
+        crossing.map_or(0.0, |t| {
+            (t - self.time_at_position(position_m)) / RAISED_OFFSET_WB
+        })
+    }
+
+    /// The model's flight with the whole schedule raised by [`RAISED_OFFSET_WB`]: the recorded
+    /// trace the sensitivities to a learned offset are read from.
+    fn raised_flight(&self, model: &ActuatorParams, plan: &ReferencePlan) -> PlanTrace {
+        let raised = self.schedule.raised(RAISED_OFFSET_WB);
         let (_, _, trace) = fly(
             model,
             self.to,
@@ -823,14 +832,7 @@ impl Reference {
             self.precharge_s,
             true,
         );
-        let crossing = trace.windows(2).find_map(|w| {
-            let (a, b) = (w[0], w[1]);
-            (a.1 < position_m && b.1 >= position_m).then(|| {
-                let f = (position_m - a.1) / (b.1 - a.1).max(1e-15);
-                a.0 + f * (b.0 - a.0)
-            })
-        });
-        crossing.map_or(0.0, |t| (t - self.time_at_position(position_m)) / delta)
+        trace
     }
 
     /// The reference `tau` seconds after the release command (the last sample once the plan is
