@@ -13,7 +13,8 @@
 //! voltage law or search may find faster flights than the table shows.
 //!
 //! `cargo run --release -p camless-testbench --example catch_frontier -- [--runs N]
-//! [--plot FILE.svg] [--sensitivity]` (N: runs of the paper scenario per plan, default 50;
+//! [--plot FILE.svg] [--sensitivity] [--params FILE]` (FILE: another actuator, the layout of
+//! deploy/config/actuator.toml, as the model and the plant; N: runs of the paper scenario per plan, default 50;
 //! `--sensitivity` flies the law found for 0.1 m/s, unchanged, on plants one parameter off).
 
 use camless_control::ControllerKind;
@@ -226,15 +227,20 @@ fn nelder_mead(
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let (mut runs, mut plot, mut sensitivity) = (50u64, None::<String>, false);
+    let mut p = ActuatorParams::default();
     while let Some(a) = args.next() {
         match a.as_str() {
             "--sensitivity" => sensitivity = true,
+            "--params" => {
+                let path = args.next().ok_or("--params needs a file")?;
+                p = ActuatorParams::from_toml_str(&std::fs::read_to_string(&path)?)
+                    .map_err(|e| format!("{path}: {e}"))?;
+            }
             "--runs" => runs = args.next().ok_or("--runs needs N")?.parse()?,
             "--plot" => plot = Some(args.next().ok_or("--plot needs a file")?),
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
-    let p = ActuatorParams::default();
     // Starts: the LQ plan's shape (full supply to the coasting flux, hold it, boost), three
     // with a braking phase before the catch, and one with two braking phases.
     let starts = [
@@ -307,8 +313,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(law) = law_for_sensitivity.filter(|_| sensitivity) {
         open_loop_sensitivity(&p, &law);
     }
-    let exact = Scenario::from_toml_str(include_str!("../../../deploy/scenarios/exact.toml"))?;
-    let paper = Scenario::paper();
+    let exact =
+        Scenario::from_toml_str_over(include_str!("../../../deploy/scenarios/exact.toml"), &p)?;
+    let paper = Scenario::from_toml_str_over("", &p)?;
     println!("the LQ controller by the contact velocity of its plan (the default plan: 0.2 m/s)");
     println!("  plan [m/s]  exact plant: contact [m/s] flight [ms]  paper scenario, {runs} runs: contact mean [m/s] transition mean [ms] failures");
     let (mut lq_exact, mut lq_paper) = (Vec::new(), Vec::new());
