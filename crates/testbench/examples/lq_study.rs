@@ -4,7 +4,7 @@
 //! `cargo run --release -p camless-testbench --example lq_study -- [--scenario FILE] [--runs N]
 //! [--learn] [--list] [--poles] [--trace FILE [--run K]] [--cycles K [--trace FILE --at N]]
 //! [--curve K (the learning curve of K cycles over the runs)]
-//! [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
+//! [--params FILE] [key=value ...]`, keys: contact (plan contact velocity m/s), margin (holding margin),
 //! balance (the plan's balance margin, 0 for none),
 //! boost_mm, boost_v, capture (m/s), capture_mm, capture_fraction (of the plan's speed),
 //! floor_um, floor_margin, switch_mm, gas_switch_mm, gas_capture, gas_floor_um (the switch gap,
@@ -35,6 +35,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--scenario" => {
                 let path = args.next().ok_or("--scenario needs a file")?;
                 scenario = Scenario::from_toml_str(&std::fs::read_to_string(path)?)?;
+            }
+            // Another actuator as the paper scenario's plant and model (give it before a
+            // --scenario, which is read over the nominal one).
+            "--params" => {
+                let path = args.next().ok_or("--params needs a file")?;
+                let params = camless_physics::params::ActuatorParams::from_toml_str(
+                    &std::fs::read_to_string(&path)?,
+                )
+                .map_err(|e| format!("{path}: {e}"))?;
+                scenario = Scenario::from_toml_str_over("", &params)?;
             }
             "--runs" => runs = args.next().ok_or("--runs needs N")?.parse()?,
             "--learn" => learn = true,
