@@ -765,8 +765,7 @@ impl Reference {
         let touch_s = self.release_delay_s + self.transition_s;
         let window_s = (touch_s - entry_s).max(1e-6);
         // The model flown with the whole schedule raised by a small offset.
-        let trace = self.raised_flight(model, plan);
-        let delta = RAISED_OFFSET_WB;
+        let trace = self.flight_trace(model, plan, RAISED_OFFSET_WB);
         // The approach speed the position sensor would see, planned and raised, fitted the
         // same way as in flight (samples at the controller's rate).
         let band_speed = |samples: &mut dyn Iterator<Item = (f64, f64)>| {
@@ -790,39 +789,49 @@ impl Reference {
         LearningGrid {
             window_m,
             window_s,
-            approach_sensitivity_mps_per_wb: (v_raised - v_plan) / delta,
+            approach_sensitivity_mps_per_wb: (v_raised - v_plan) / RAISED_OFFSET_WB,
         }
     }
 
     /// How much later the model crosses `position_m` (travel frame, towards the target seat)
     /// per weber of flux offset on its schedule [s/Wb]: the plan flown again with the schedule
-    /// raised by [`RAISED_OFFSET_WB`], as [`Reference::learning_grid`] flies it. A valve that times its
-    /// commands by its own running estimates moves them by as much when its learning changes
-    /// the offset, instead of learning the change a flight late. Zero where the raised flight
-    /// does not get there.
+    /// raised by [`RAISED_OFFSET_WB`], as [`Reference::learning_grid`] flies it, against the
+    /// plan flown the same way (both recorded every microsecond: the plan's own 50 us samples,
+    /// interpolated, put the crossings a few microseconds off, which is as much as the offset
+    /// moves them). A valve that times its commands by its own running estimates moves them
+    /// by as much when its learning changes the offset, instead of learning the change a
+    /// flight late. Zero where either flight does not get there.
     pub fn offset_time_shift(
         &self,
         model: &ActuatorParams,
         plan: &ReferencePlan,
         position_m: f64,
     ) -> f64 {
-        let trace = self.raised_flight(model, plan);
-        let crossing = trace.windows(2).find_map(|w| {
-            let (a, b) = (w[0], w[1]);
-            (a.1 < position_m && b.1 >= position_m).then(|| {
-                let f = (position_m - a.1) / (b.1 - a.1).max(1e-15);
-                a.0 + f * (b.0 - a.0)
+        let crossing = |offset_wb: f64| {
+            let trace = self.flight_trace(model, plan, offset_wb);
+            trace.windows(2).find_map(|w| {
+                let (a, b) = (w[0], w[1]);
+                (a.1 < position_m && b.1 >= position_m).then(|| {
+                    let f = (position_m - a.1) / (b.1 - a.1).max(1e-15);
+                    a.0 + f * (b.0 - a.0)
+                })
             })
-        });
-        crossing.map_or(0.0, |t| {
-            (t - self.time_at_position(position_m)) / RAISED_OFFSET_WB
-        })
+        };
+        match (crossing(0.0), crossing(RAISED_OFFSET_WB)) {
+            (Some(planned), Some(raised)) => (raised - planned) / RAISED_OFFSET_WB,
+            _ => 0.0,
+        }
     }
 
-    /// The model's flight with the whole schedule raised by [`RAISED_OFFSET_WB`]: the recorded
-    /// trace the sensitivities to a learned offset are read from.
-    fn raised_flight(&self, model: &ActuatorParams, plan: &ReferencePlan) -> PlanTrace {
-        let raised = self.schedule.raised(RAISED_OFFSET_WB);
+    /// The model's flight with the whole schedule raised by `offset_wb`, recorded: the trace
+    /// the sensitivities to a learned offset are read from.
+    fn flight_trace(
+        &self,
+        model: &ActuatorParams,
+        plan: &ReferencePlan,
+        offset_wb: f64,
+    ) -> PlanTrace {
+        let raised = self.schedule.raised(offset_wb);
         let (_, _, trace) = fly(
             model,
             self.to,

@@ -248,6 +248,9 @@ pub struct DirectionDesign {
     /// or their gas ones for an opening planned against a gas force.
     pub capture_velocity_mps: f64,
     pub floor_gap_m: f64,
+    /// The reference's [`Reference::offset_time_shift`] at one position, (position, shift),
+    /// found once for all the valves that share this design.
+    offset_shift: std::sync::OnceLock<(f64, f64)>,
 }
 
 /// The design of an LQ controller for one model: both directions. Shared between controllers
@@ -329,6 +332,7 @@ impl LqDesign {
                 switch_gap_m,
                 capture_velocity_mps,
                 floor_gap_m,
+                offset_shift: std::sync::OnceLock::new(),
             })
         };
         Ok(Self {
@@ -1167,13 +1171,25 @@ impl ValveController {
     /// learned flux offset [s/Wb] (`Reference::offset_time_shift` of its plan); zero for a
     /// controller that does not learn.
     pub fn offset_time_shift(&self, to: Seat, position_m: f64) -> f64 {
-        match (self.config.kind, self.design.as_ref()) {
-            (ControllerKind::Lq(settings), Some(design)) if settings.learning => design
-                .direction(to)
-                .reference
-                .offset_time_shift(&self.model, &settings.plan, position_m),
-            _ => 0.0,
+        let (ControllerKind::Lq(settings), Some(design)) = (self.config.kind, self.design.as_ref())
+        else {
+            return 0.0;
+        };
+        if !settings.learning {
+            return 0.0;
         }
+        let dir = design.direction(to);
+        if let Some(&(at, shift)) = dir.offset_shift.get() {
+            if at == position_m {
+                return shift;
+            }
+        }
+        let shift = dir
+            .reference
+            .offset_time_shift(&self.model, &settings.plan, position_m);
+        // Another position (a second checking lift) is computed each time, not cached.
+        let _ = dir.offset_shift.set((position_m, shift));
+        shift
     }
 
     /// The observer's estimate of the state during the last flight sample, if this controller

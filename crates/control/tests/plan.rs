@@ -218,7 +218,7 @@ fn more_learned_flux_brings_the_arrival_earlier_and_leaves_the_departure() {
     let z0 = model.mechanical.half_travel_m;
     let arrival = closing.offset_time_shift(&model, &settings.plan, z0 - 0.15e-3);
     let departure = closing.offset_time_shift(&model, &settings.plan, -z0 + 0.15e-3);
-    // -3.7 ms/Wb at the checking lift (about 4 us earlier per mWb of offset), -0.3 at the
+    // -2.8 ms/Wb at the checking lift (about 3 us earlier per mWb of offset), 0 at the
     // departure.
     assert!(arrival < -1e-3, "arrival {arrival} s/Wb");
     assert!(arrival > -0.1, "arrival {arrival} s/Wb");

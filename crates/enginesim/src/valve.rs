@@ -184,11 +184,11 @@ pub const ENGINE_FLOOR_GAP_M: f64 = 20e-6;
 /// The learning gain of an engine valve (`lq-learn`; the bench's is 0.6,
 /// `LqSettings::learning_gain`). An engine valve learns over hundreds of cycles, and each
 /// change the learning makes to a flight moves its closing edge, which the valve's running
-/// estimates follow a cycle late: at 3000 rpm and load 0.6 (100 cycles, seed 1) the timing
-/// error p99 was 1.49 degrees at 0.3 against 2.08 at 0.6 (1.22 at 0.15, but landing harder,
-/// 0.149 m/s against 0.146), before the edge estimates followed the learning's changes
-/// (`Estimates::follow_offset`: 1.35 since). At 1500 rpm and load 0.6, 200 cycles, 0.143 m/s
-/// instead of 0.146, no transition failing.
+/// estimates follow a cycle late: at 3000 rpm and load 0.6 (100 cycles, seeds 1-3) the timing
+/// error p99 is 1.84 degrees on average at 0.3 against 2.17 at 0.6 (seed 1 before the edge
+/// estimates followed the learning's changes: 1.49 against 2.08, and 1.22 at 0.15 but landing
+/// harder, 0.149 m/s against 0.146). At 1500 rpm and load 0.6, 200 cycles, 0.143 m/s instead
+/// of 0.146, no transition failing.
 pub const ENGINE_LEARNING_GAIN: f64 = 0.3;
 
 /// Inside this gap an engine valve's observer reads the gap from the coil current too
@@ -294,7 +294,7 @@ pub struct ValveRunner<'a> {
     /// The loop of the last transition, recorded when tracing is on.
     trace: Option<TransitionTrace>,
     /// How much later the edge of an opening and of a closing comes per weber of learned flux
-    /// offset [s/Wb] (`ValveController::offset_time_shifts`).
+    /// offset [s/Wb] (`ValveController::offset_time_shift`).
     offset_shifts: [f64; 2],
 }
 
