@@ -290,7 +290,14 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     // 0.2 m/s, 0.254 m/s before the engine valves' softer capture and floor and their
     // self-sensing, 0.283 m/s before the exhaust openings' balance cap, 0.328 and 0.624
     // degrees timed at the seat).
-    let report = run_seeded(1500.0, 0.6, 200, 1);
+    assert_the_acceptance_holds(&run_seeded(1500.0, 0.6, 200, 1), 0.23);
+}
+
+/// What holds of issue 4's acceptance run (the I4 at 1500 rpm, load 0.6, 200 cycles): every
+/// transition lands, none fails, the timing error p99 is within 0.5 degrees, each edge lies
+/// between the departure and the touch, every valve ends closed; and the mean contact velocity
+/// is below `contact_bound_mps` (a regression bound: the 0.1 m/s asked is not met yet).
+fn assert_the_acceptance_holds(report: &SimReport, contact_bound_mps: f64) {
     let t = &report.total;
     assert_eq!(t.transitions, 6400, "{t:?}");
     assert_eq!(t.landed, t.transitions, "{t:?}");
@@ -298,7 +305,7 @@ fn the_acceptance_run_lands_every_valve_every_time_on_time() {
     let p99 = t.timing_error_p99_deg.expect("timing");
     assert!(p99 <= 0.5, "timing error p99 {p99} deg");
     let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.23, "mean contact velocity {v} m/s");
+    assert!(v < contact_bound_mps, "mean contact velocity {v} m/s");
     for e in &report.events {
         let (Some(depart), Some(edge), Some(touch)) = (e.depart_deg, e.actual_deg, e.touch_deg)
         else {
@@ -536,9 +543,9 @@ fn on_a_160_v_rail_the_valves_plan_for_the_supply_they_measure() {
 #[test]
 fn the_acceptance_run_with_the_default_learning_controller() {
     // Issue 4's run with `lq-learn`, the default controller of `camless sim` and `camless up`
-    // (docs/sim.md, "Measured"): every transition lands, none fails, the timing error p99 is
-    // within a crank degree. The contact velocity (0.143 m/s today, 0.219 with `lq`) is not
-    // yet at the 0.1 m/s asked; its bound only catches a regression.
+    // (docs/sim.md, "Measured"): what the `lq` run above pins. The contact velocity (0.143 m/s
+    // today, 0.219 with `lq`) is not yet at the 0.1 m/s asked; its bound only catches a
+    // regression.
     let report = sim_i4(
         &Scenario::paper(),
         ControllerChoice::LqLearn,
@@ -547,14 +554,7 @@ fn the_acceptance_run_with_the_default_learning_controller() {
         200,
         1,
     );
-    let t = &report.total;
-    assert_eq!(t.transitions, 6400, "{t:?}");
-    assert_eq!(t.landed, t.transitions, "{t:?}");
-    assert_eq!(t.failures, 0, "{t:?}");
-    let p99 = t.timing_error_p99_deg.expect("timing");
-    assert!(p99 <= 0.5, "timing error p99 {p99} deg");
-    let v = t.contact_velocity_mean_mps.expect("contact");
-    assert!(v < 0.155, "mean contact velocity {v} m/s");
+    assert_the_acceptance_holds(&report, 0.155);
 }
 
 #[test]

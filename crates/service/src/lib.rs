@@ -23,6 +23,5 @@ pub use error::ServiceError;
 pub use scheduler::{run_scheduler, SchedulerOptions, ServiceReport, ValveStatus};
 pub use spec::{Clock, RunSpec};
 pub use valve::{
-    load_memory, read_memory, run_valve, write_memory, ValveActuator, ValveOptions, ValveSummary,
-    MEMORY_SAVE_EVENTS,
+    load_memory, run_valve, ValveActuator, ValveOptions, ValveSummary, MEMORY_SAVE_EVENTS,
 };

@@ -104,11 +104,6 @@ pub struct ValveSummary {
     pub start_up_s: Option<f64>,
     /// The scheduler stopped the run (rather than a signal or an orphan timeout).
     pub stopped_by_scheduler: bool,
-    /// The valve went on from its memory file, whose learning controller had learned over
-    /// this many flights (0 for a controller that does not learn).
-    pub memory_loaded_flights: Option<u32>,
-    /// Times the memory file was written.
-    pub memory_saves: u64,
 }
 
 struct Ports<T: Transport> {
@@ -124,8 +119,7 @@ struct Ports<T: Transport> {
 struct State {
     index: usize,
     name: String,
-    /// Events done when the memory was last written, and whether a write has failed.
-    saved_at: u64,
+    /// A write of the memory file has failed (said once).
     memory_write_failed: bool,
     queue: VecDeque<EventTargets>,
     gas: Option<Blowdown>,
@@ -208,7 +202,6 @@ pub fn run_valve<T: Transport>(
         last_cycle: None,
         crank_seq: SenderGaps::new(options.restarted),
         command_seq: SenderGaps::new(options.restarted),
-        saved_at: 0,
         memory_write_failed: false,
     };
     // The controller design takes a while: make it before announcing the valve, for the gas
@@ -262,7 +255,6 @@ pub fn run_valve<T: Transport>(
     if let (Some(path), Some(memory)) = (options.memory.as_deref(), memory) {
         runner.restore(&memory).map_err(|e| memory_error(path, e))?;
         let flights = memory.learned.towards_upper.cycles + memory.learned.towards_lower.cycles;
-        st.summary.memory_loaded_flights = Some(flights);
         eprintln!(
             "valve {}: goes on from its memory {} ({} {} flights learned)",
             st.name,
@@ -282,7 +274,7 @@ fn memory_error(path: &Path, e: impl std::fmt::Display) -> ServiceError {
 }
 
 /// Reads a valve memory file (TOML), refusing a bad one with what is wrong in it.
-pub fn read_memory(path: &Path) -> Result<ValveMemory, ServiceError> {
+fn read_memory(path: &Path) -> Result<ValveMemory, ServiceError> {
     let text = std::fs::read_to_string(path).map_err(|e| memory_error(path, e))?;
     toml::from_str(&text).map_err(|e| memory_error(path, e))
 }
@@ -306,7 +298,7 @@ pub fn load_memory(
 
 /// Writes a valve memory file: to a file beside it first, then renamed over it, so that a
 /// crash in between leaves the old memory whole.
-pub fn write_memory(path: &Path, memory: &ValveMemory) -> Result<(), ServiceError> {
+fn write_memory(path: &Path, memory: &ValveMemory) -> Result<(), ServiceError> {
     let text = toml::to_string(memory).map_err(|e| memory_error(path, e))?;
     let mut partial = path.as_os_str().to_owned();
     partial.push(".partial");
@@ -495,7 +487,9 @@ fn drive<T: Transport, A: ValveActuator>(
                         };
                         opened = !opened;
                         st.report(ports, &record, actuator.last_trace())?;
-                        st.save_memory(actuator, options, false)?;
+                        if !opened {
+                            st.save_memory(actuator, options, false)?;
+                        }
                         st.health_state = HealthState::Running;
                     }
                     _ => {
@@ -535,32 +529,28 @@ fn expected_gas(spec: &RunSpec, index: usize) -> Result<Option<Blowdown>, Servic
 }
 
 impl State {
-    /// Writes the valve's memory, if it has a file: at the end (`last`), or after every
-    /// [`MEMORY_SAVE_EVENTS`] events. A failed write in the run is reported once and the valve
-    /// flies on (the engine needs it more than the file); the last one is an error.
+    /// Writes the valve's memory, if it has a file: at the end (`last`), or after the closing
+    /// of every [`MEMORY_SAVE_EVENTS`]th event (called after each closing). A failed write in
+    /// the run is reported once and the valve flies on (the engine needs it more than the
+    /// file); the last one is an error.
     fn save_memory<A: ValveActuator>(
         &mut self,
         actuator: &A,
         options: &ValveOptions,
         last: bool,
     ) -> Result<(), ServiceError> {
-        let (Some(path), Some(memory)) = (options.memory.as_deref(), actuator.memory()) else {
+        let Some(path) = options.memory.as_deref() else {
             return Ok(());
         };
         let events = self.summary.transitions / 2;
-        if !last
-            && (events == 0
-                || !events.is_multiple_of(MEMORY_SAVE_EVENTS)
-                || events == self.saved_at)
-        {
+        if !last && (events == 0 || !events.is_multiple_of(MEMORY_SAVE_EVENTS)) {
             return Ok(());
         }
-        self.saved_at = events;
+        let Some(memory) = actuator.memory() else {
+            return Ok(());
+        };
         match write_memory(path, &memory) {
-            Ok(()) => {
-                self.summary.memory_saves += 1;
-                Ok(())
-            }
+            Ok(()) => Ok(()),
             Err(e) if last => Err(e),
             Err(e) => {
                 if !self.memory_write_failed {
