@@ -457,7 +457,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     eprintln!(
         "camless up: valve memories in {}{}",
         state.path.display(),
-        if state.temporary {
+        if state.temporary.is_some() {
             " (the run's own, removed at its end)"
         } else {
             ""
@@ -465,12 +465,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
     );
     // A memory the valves would refuse fails here once, not in a restart loop of each.
     for id in &ids {
-        load_memory(
-            &state.path.join(format!("{}.toml", id.as_str())),
-            id.as_str(),
-            &spec,
-        )
-        .context("--state-dir")?;
+        load_memory(&state.memory_file(id.as_str()), id.as_str(), &spec).context("--state-dir")?;
     }
     let stale = cleanup_stale(&bus.prefix).context("cleaning stale bus resources")?;
     if stale.removed + stale.failed > 0 {
@@ -511,7 +506,7 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
             .arg("--valve")
             .arg(name)
             .arg("--memory")
-            .arg(state.path.join(format!("{name}.toml")))
+            .arg(state.memory_file(name))
             .args(&common)
             .stdout(Stdio::null());
         if restarted {
@@ -664,37 +659,40 @@ pub fn up(source: &ParamSource, args: &UpArgs) -> anyhow::Result<()> {
 }
 
 /// Where a run's valve processes keep their memories: the directory asked for, or one of the
-/// run's own under the system's temporary directory, removed when the launcher ends.
+/// run's own under the system's temporary directory (a `tempfile::TempDir`, removed when the
+/// launcher ends).
 struct StateDir {
     path: PathBuf,
-    temporary: bool,
+    temporary: Option<tempfile::TempDir>,
 }
 
 impl StateDir {
     fn new(asked: Option<&Path>, prefix: &str) -> anyhow::Result<Self> {
-        let (path, temporary) = match asked {
-            Some(dir) => (dir.to_path_buf(), false),
-            None => (
-                std::env::temp_dir().join(format!("camless-up-{prefix}-{}", std::process::id())),
-                true,
-            ),
-        };
-        std::fs::create_dir_all(&path)
-            .with_context(|| format!("--state-dir: creating {}", path.display()))?;
-        Ok(Self { path, temporary })
-    }
-}
-
-impl Drop for StateDir {
-    fn drop(&mut self) {
-        if self.temporary {
-            if let Err(e) = std::fs::remove_dir_all(&self.path) {
-                eprintln!(
-                    "camless up: could not remove the run's state directory {}: {e}",
-                    self.path.display()
-                );
+        match asked {
+            Some(dir) => {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("--state-dir: creating {}", dir.display()))?;
+                Ok(Self {
+                    path: dir.to_path_buf(),
+                    temporary: None,
+                })
+            }
+            None => {
+                let dir = tempfile::Builder::new()
+                    .prefix(&format!("camless-up-{prefix}-"))
+                    .tempdir()
+                    .context("the run's state directory")?;
+                Ok(Self {
+                    path: dir.path().to_path_buf(),
+                    temporary: Some(dir),
+                })
             }
         }
+    }
+
+    /// The memory file of valve `valve`.
+    fn memory_file(&self, valve: &str) -> PathBuf {
+        self.path.join(format!("{valve}.toml"))
     }
 }
 
